@@ -1,0 +1,87 @@
+"""Input checks shared by the whole package.
+
+Every public function that takes arrays from a user runs them through these helpers, so a bad
+input fails early with a ValueError that names the argument and the problem, instead of deep
+inside numpy or torch.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+
+def as_float_array(name: str, value, ndim: int, last: int | None = None) -> np.ndarray:
+    """Return ``value`` as a float64 array of ``ndim`` dimensions, checked for shape and finiteness.
+
+    Args:
+        name: the argument's name, used in error messages.
+        value: anything ``np.asarray`` accepts.
+        ndim: the required number of dimensions.
+        last: the required size of the last axis, or None for any size.
+
+    Raises:
+        ValueError: wrong number of dimensions, wrong last axis, or NaN / inf entries.
+    """
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name} must be numeric, got {type(value).__name__}: {err}") from None
+    if array.ndim != ndim:
+        raise ValueError(f"{name} must have {ndim} dimensions, got shape {array.shape}")
+    if last is not None and array.shape[-1] != last:
+        raise ValueError(f"{name} must have last dimension {last}, got shape {array.shape}")
+    if not np.all(np.isfinite(array)):
+        bad = int(np.size(array) - np.count_nonzero(np.isfinite(array)))
+        raise ValueError(f"{name} contains {bad} NaN or inf entries")
+    return array
+
+
+def check_batch(names: Sequence[str], arrays: Sequence[np.ndarray]) -> int:
+    """Check that all arrays share their first (batch) dimension and return it."""
+    sizes = [a.shape[0] for a in arrays]
+    if len(set(sizes)) != 1:
+        listing = ", ".join(f"{n}: {s}" for n, s in zip(names, sizes, strict=True))
+        raise ValueError(f"batch sizes differ ({listing})")
+    return sizes[0]
+
+
+def check_bounds(name: str, array: np.ndarray, low: float, high: float, tol: float = 1e-9) -> None:
+    """Raise ValueError if any entry of ``array`` lies outside ``[low, high]`` (up to ``tol``)."""
+    if array.size and (array.min() < low - tol or array.max() > high + tol):
+        raise ValueError(
+            f"{name} must lie in [{low:g}, {high:g}], got values in "
+            f"[{array.min():g}, {array.max():g}]"
+        )
+
+
+def check_predict_inputs(
+    y_hist,
+    u_hist,
+    u_future,
+    history: int,
+    n_y: int,
+    n_u: int,
+    u_bounds: tuple[float, float] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Validate the three arrays of the ``predict`` convention and return them as float64.
+
+    Shapes: ``y_hist`` (B, T+1, n_y), ``u_hist`` (B, T, n_u), ``u_future`` (B, n, n_u).
+    """
+    y_hist = as_float_array("y_hist", y_hist, 3, n_y)
+    u_hist = as_float_array("u_hist", u_hist, 3, n_u)
+    u_future = as_float_array("u_future", u_future, 3, n_u)
+    check_batch(("y_hist", "u_hist", "u_future"), (y_hist, u_hist, u_future))
+    if y_hist.shape[1] != history + 1:
+        raise ValueError(
+            f"y_hist must hold history + 1 = {history + 1} observations, got {y_hist.shape[1]}"
+        )
+    if u_hist.shape[1] != history:
+        raise ValueError(f"u_hist must hold history = {history} controls, got {u_hist.shape[1]}")
+    if u_future.shape[1] < 1:
+        raise ValueError("u_future must hold at least one control")
+    if u_bounds is not None:
+        check_bounds("u_hist", u_hist, *u_bounds)
+        check_bounds("u_future", u_future, *u_bounds)
+    return y_hist, u_hist, u_future

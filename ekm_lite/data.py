@@ -1,0 +1,184 @@
+"""Trajectories, the (history, future) windows every model trains and is judged on, and a cache.
+
+The convention shared by the whole project: a trajectory is observations y_0, y_1, ... and
+controls u_0, u_1, ..., where y_{k+1} is observed after applying u_k for one timestep. A window
+that starts at step s with history T and horizon n holds
+
+    y_hist   = y_s .. y_{s+T}           (T+1, n_y)
+    u_hist   = u_s .. u_{s+T-1}         (T,   n_u)
+    u_future = u_{s+T} .. u_{s+T+n-1}   (n,   n_u)
+    head     = h_{s+T+1} .. h_{s+T+n}   (n,   n_head)   the supervised quantities
+
+and a predictor maps the first three to predictions of the head's leading outputs.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class TrajectorySet:
+    """C trajectories of equal length L.
+
+    Attributes:
+        y: (C, L+1, n_y) observations.
+        u: (C, L, n_u) controls; u[:, k] acts between y[:, k] and y[:, k+1].
+        head: (C, L+1, n_head) supervised quantities (predicted outputs first).
+        head_names: names of the head's columns.
+        params: how the data was made (system, seed, sizes); the cache key.
+    """
+
+    y: np.ndarray
+    u: np.ndarray
+    head: np.ndarray
+    head_names: tuple[str, ...]
+    params: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        c, steps = self.u.shape[:2]
+        if self.y.shape[:2] != (c, steps + 1) or self.head.shape[:2] != (c, steps + 1):
+            raise ValueError(
+                f"inconsistent shapes: y {self.y.shape}, u {self.u.shape}, head {self.head.shape}"
+            )
+        if self.head.shape[2] != len(self.head_names):
+            raise ValueError(f"head has {self.head.shape[2]} columns, names {self.head_names}")
+
+    @property
+    def n_steps(self) -> int:
+        """Total number of control steps over all trajectories."""
+        return int(self.u.shape[0] * self.u.shape[1])
+
+
+@dataclass(frozen=True)
+class Windows:
+    """B windows under the project's convention (see the module docstring)."""
+
+    y_hist: np.ndarray  # (B, T+1, n_y)
+    u_hist: np.ndarray  # (B, T, n_u)
+    u_future: np.ndarray  # (B, n, n_u)
+    head: np.ndarray  # (B, n, n_head)
+
+    def __len__(self) -> int:
+        return self.y_hist.shape[0]
+
+    def subset(self, index) -> Windows:
+        """The windows selected by ``index`` (a slice, integer array or boolean mask)."""
+        return Windows(self.y_hist[index], self.u_hist[index], self.u_future[index],
+                       self.head[index])
+
+
+def window_starts(length: int, history: int, horizon: int, stride: int | None = None) -> np.ndarray:
+    """Start indices of windows in a trajectory of ``length`` steps (``length + 1`` samples).
+
+    With ``stride=None`` the windows do not overlap at all: stride = history + horizon + 1, so no
+    observation belongs to two windows.
+    """
+    span = history + horizon  # steps a window covers
+    if history < 0 or horizon < 1:
+        raise ValueError(f"need history >= 0 and horizon >= 1, got {history}, {horizon}")
+    stride = span + 1 if stride is None else stride
+    if stride < 1:
+        raise ValueError(f"stride must be >= 1, got {stride}")
+    return np.arange(0, length - span + 1, stride)
+
+
+def make_windows(
+    data: TrajectorySet, history: int, horizon: int, stride: int | None = None
+) -> Windows:
+    """Cut every trajectory of ``data`` into windows (non-overlapping when ``stride`` is None)."""
+    starts = window_starts(data.u.shape[1], history, horizon, stride)
+    if starts.size == 0:
+        raise ValueError(
+            f"trajectories of {data.u.shape[1]} steps are too short for history {history} "
+            f"+ horizon {horizon}"
+        )
+    obs = starts[:, None] + np.arange(history + 1)  # (W, T+1)
+    ctl = starts[:, None] + np.arange(history + horizon)  # (W, T+n)
+    fut = starts[:, None] + history + 1 + np.arange(horizon)  # (W, n)
+
+    def gather(a: np.ndarray, idx: np.ndarray) -> np.ndarray:  # (C, L, d) -> (C*W, len, d)
+        return a[:, idx].reshape(-1, idx.shape[1], a.shape[-1])
+
+    u = gather(data.u, ctl)
+    return Windows(
+        y_hist=gather(data.y, obs),
+        u_hist=u[:, :history],
+        u_future=u[:, history:],
+        head=gather(data.head, fut),
+    )
+
+
+# ---------------------------------------------------------------------- the on-disk cache
+def cache_dir() -> Path:
+    """Where generated data is cached: ``$EKM_LITE_CACHE`` or ``~/.cache/ekm_lite``."""
+    return Path(os.environ.get("EKM_LITE_CACHE", Path.home() / ".cache" / "ekm_lite"))
+
+
+def cache_key(params: dict) -> str:
+    """A short stable hash of JSON-serializable parameters."""
+    text = json.dumps(params, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def atomic_write(path: Path, write: Callable[[Path], None]) -> None:
+    """Call ``write(tmp)`` on a temporary file beside ``path``, then rename it into place.
+
+    A crash or interruption never leaves a half-written ``path`` behind.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    os.close(fd)
+    try:
+        write(Path(tmp))
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def save_trajectories(path: Path, data: TrajectorySet) -> None:
+    """Store ``data`` as a compressed ``.npz`` file, atomically."""
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as f:
+            np.savez_compressed(
+                f, y=data.y, u=data.u, head=data.head,
+                head_names=np.array(data.head_names), params=np.array(json.dumps(data.params)),
+            )
+
+    atomic_write(path, write)
+
+
+def load_trajectories(path: Path) -> TrajectorySet:
+    """Read a file written by :func:`save_trajectories`."""
+    with np.load(path) as f:
+        return TrajectorySet(
+            y=f["y"], u=f["u"], head=f["head"],
+            head_names=tuple(str(n) for n in f["head_names"]),
+            params=json.loads(str(f["params"])),
+        )
+
+
+def cached(params: dict, make: Callable[[], TrajectorySet]) -> TrajectorySet:
+    """Return the cached trajectories for ``params``, generating and storing them if missing."""
+    path = cache_dir() / f"{params.get('system', 'data')}-{cache_key(params)}.npz"
+    if path.exists():
+        try:
+            data = load_trajectories(path)
+            if data.params == json.loads(json.dumps(params, default=str)):
+                return data
+        except (OSError, ValueError, KeyError):
+            pass  # unreadable or stale: regenerate below
+    data = make()
+    save_trajectories(path, data)
+    return data

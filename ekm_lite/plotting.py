@@ -1,0 +1,79 @@
+"""Figures of the paper, as pure functions that draw on matplotlib Axes they are given.
+
+Nothing in the core imports this module; chapters and scripts do.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+# One colour per model, used by every chapter so a model looks the same everywhere.
+COLORS = {
+    "truth": "black", "extended": "tab:green", "convex": "tab:orange", "koopman": "tab:blue",
+    "edmd": "tab:purple", "carleman": "tab:red", "oracle": "tab:gray",
+}
+
+
+def _color(name: str, index: int) -> str:
+    for key, color in COLORS.items():
+        if key in name.lower():
+            return color
+    return f"C{index % 10}"
+
+
+def plot_prediction(ax_y, ax_u, truth, predictions: Mapping[str, np.ndarray], u_future,
+                    y_past=None, ylabel: str = "particle position", ulabel: str = "control force",
+                    eps: float | None = None):
+    """The paper's Figure 2 layout: outputs over time for the truth and each model, force below.
+
+    Args:
+        ax_y: axes for the predicted quantity.
+        ax_u: axes for the control (or None to skip it).
+        truth: (n,) true outputs at steps 1..n after the history.
+        predictions: name -> (n,) predicted outputs.
+        u_future: (n,) or (n, n_u) controls applied at steps 0..n-1.
+        y_past: optional (T+1,) observed history, drawn at steps -T..0.
+        eps: optional tolerance band drawn around the truth.
+    """
+    truth = np.asarray(truth, dtype=float).reshape(-1)
+    steps = np.arange(1, truth.size + 1)
+    if y_past is not None:
+        y_past = np.asarray(y_past, dtype=float).reshape(-1)
+        ax_y.plot(np.arange(-y_past.size + 1, 1), y_past, color="black", lw=2, alpha=0.4,
+                  label="observed history")
+    ax_y.plot(steps, truth, color=COLORS["truth"], lw=2, label="true trajectory")
+    if eps is not None:
+        ax_y.fill_between(steps, truth - eps, truth + eps, color="black", alpha=0.08, lw=0,
+                          label=f"truth +- {eps:g}")
+    for i, (name, pred) in enumerate(predictions.items()):
+        pred = np.asarray(pred, dtype=float).reshape(-1)
+        shown = np.where(np.abs(pred) < 1e3, pred, np.nan)  # hide blown-up predictions
+        ax_y.plot(steps, shown, color=_color(name, i), lw=1.5, label=name)
+    lo, hi = np.min(truth), np.max(truth)
+    pad = 0.5 * max(hi - lo, 1.0)
+    ax_y.set_ylim(lo - pad, hi + pad)
+    ax_y.set_ylabel(ylabel)
+    ax_y.legend(loc="upper left", fontsize="small", ncol=2)
+    if ax_u is not None:
+        u = np.asarray(u_future, dtype=float)
+        u = u[:, 0] if u.ndim == 2 else u
+        ax_u.step(np.arange(u.size), u, where="post", color="black", lw=0.8)
+        ax_u.set_ylabel(ulabel)
+        ax_u.set_xlabel("time steps")
+    else:
+        ax_y.set_xlabel("time steps")
+
+
+def plot_horizon_histogram(ax, horizons: Mapping[str, np.ndarray], bins: int = 40,
+                           max_steps: int | None = None):
+    """Distribution of per-window valid horizons, one step histogram per predictor."""
+    top = max_steps or max(int(np.max(h)) for h in horizons.values())
+    edges = np.linspace(0, top, bins + 1)
+    for i, (name, h) in enumerate(horizons.items()):
+        ax.hist(h, bins=edges, histtype="step", lw=1.5, color=_color(name, i),
+                label=f"{name} (median {np.median(h):.0f})")
+    ax.set_xlabel("valid prediction horizon (steps)")
+    ax.set_ylabel("windows")
+    ax.legend(fontsize="small")

@@ -1,0 +1,47 @@
+#!/usr/bin/env bash
+# Set up everything the book and the tests need, from nothing but Python 3.10+ and npm:
+#   - a virtual environment (.venv, or $EKM_VENV) with the CPU build of torch 2.13.0 and
+#     ekm_lite[all] at the versions in requirements/constraints-cpu.txt;
+#   - the book's offline JavaScript (MathJax 3, require.js, the Jupyter widget manager) from npm
+#     into book/_static/vendor, so the built HTML loads nothing from a CDN.
+# Idempotent: a second run only checks stamps and returns.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+VENV=${EKM_VENV:-.venv}
+PY=${PYTHON:-python3}
+stamp_py="$VENV/.ekm_lite-setup"
+want_py=$(cat pyproject.toml requirements/constraints-cpu.txt | sha256sum | cut -c1-16)
+
+if [ ! -x "$VENV/bin/python" ]; then
+  echo "setup: creating $VENV"
+  "$PY" -m venv "$VENV"
+fi
+if [ "$(cat "$stamp_py" 2>/dev/null)" != "$want_py" ]; then
+  echo "setup: installing torch (CPU) and ekm_lite[all] into $VENV"
+  "$VENV/bin/python" -m pip install --quiet --upgrade pip
+  # torch first and pinned: the CPU wheel. Everything else must then not pull another torch.
+  "$VENV/bin/python" -m pip install --quiet "torch==${EKM_TORCH_VERSION:-2.13.0}"
+  "$VENV/bin/python" -m pip install --quiet -c requirements/constraints-cpu.txt -e ".[all]"
+  "$VENV/bin/python" -m ipykernel install --sys-prefix --name python3 >/dev/null
+  echo "$want_py" > "$stamp_py"
+fi
+
+# Offline JavaScript for the book (versions pinned here; see INSTALL.md, "Offline notes").
+VENDOR=book/_static/vendor
+npm_pkgs="mathjax@3.2.2 requirejs@2.3.8 @jupyter-widgets/html-manager@1.0.15"
+stamp_js="$VENDOR/.stamp"
+if [ "$(cat "$stamp_js" 2>/dev/null)" != "$npm_pkgs" ]; then
+  echo "setup: fetching the book's JavaScript from npm ($npm_pkgs)"
+  tmp=$(mktemp -d)
+  trap 'rm -rf "$tmp"' EXIT
+  # shellcheck disable=SC2086
+  npm install --silent --no-audit --no-fund --ignore-scripts --prefix "$tmp" $npm_pkgs
+  rm -rf "$VENDOR" "$VENDOR.tmp"
+  mkdir -p "$VENDOR.tmp"
+  cp -r "$tmp/node_modules/mathjax/es5" "$VENDOR.tmp/mathjax"
+  cp "$tmp/node_modules/requirejs/require.js" "$VENDOR.tmp/require.js"
+  cp -r "$tmp/node_modules/@jupyter-widgets/html-manager/dist" "$VENDOR.tmp/html-manager"
+  echo "$npm_pkgs" > "$VENDOR.tmp/.stamp"
+  mv "$VENDOR.tmp" "$VENDOR"
+fi
