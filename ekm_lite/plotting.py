@@ -12,7 +12,7 @@ import numpy as np
 # One colour per model, used by every chapter so a model looks the same everywhere.
 COLORS = {
     "truth": "black", "extended": "tab:green", "convex": "tab:orange", "koopman": "tab:blue",
-    "edmd": "tab:purple", "carleman": "tab:red", "oracle": "tab:gray",
+    "edmd": "tab:purple", "carleman": "tab:red", "oracle": "tab:cyan",
 }
 
 

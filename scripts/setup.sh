@@ -3,7 +3,7 @@
 #   - a virtual environment (.venv, or $EKM_VENV) with the CPU build of torch 2.13.0 and
 #     ekm_lite[all] at the versions in requirements/constraints-cpu.txt;
 #   - the book's offline JavaScript (MathJax 3, require.js, the Jupyter widget manager) from npm
-#     into book/_static/vendor, so the built HTML loads nothing from a CDN.
+#     into book/_vendor, so the built HTML loads nothing from a CDN.
 # Idempotent: a second run only checks stamps and returns.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -28,7 +28,7 @@ if [ "$(cat "$stamp_py" 2>/dev/null)" != "$want_py" ]; then
 fi
 
 # Offline JavaScript for the book (versions pinned here; see INSTALL.md, "Offline notes").
-VENDOR=book/_static/vendor
+VENDOR=book/_vendor
 npm_pkgs="mathjax@3.2.2 requirejs@2.3.8 @jupyter-widgets/html-manager@1.0.15"
 stamp_js="$VENDOR/.stamp"
 if [ "$(cat "$stamp_js" 2>/dev/null)" != "$npm_pkgs" ]; then

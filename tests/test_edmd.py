@@ -113,3 +113,14 @@ def test_predict_errors(well_data):
         EDMDc().predict(np.zeros((1, 2, 1)), np.zeros((1, 1, 1)), np.zeros((1, 5, 1)))
     with pytest.raises(ValueError, match="unknown RBF kind"):
         RBF(kind="cubic")
+
+
+def test_with_relift_shares_the_fit(well_data):
+    train, test = well_data
+    linear = EDMDc(Identity() + Polynomial(2), TimeDelay(2)).fit(train)
+    relifted = linear.with_relift()
+    assert relifted.A is linear.A and relifted.relift and not linear.relift
+    w = make_windows(test, history=2, horizon=10)
+    np.testing.assert_array_equal(
+        relifted.predict(w.y_hist, w.u_hist, w.u_future),
+        linear.predict(w.y_hist, w.u_hist, w.u_future, relift=True))

@@ -10,9 +10,16 @@ gives the linear model
     z_{k+1} = A z_k + B u_k,        y_k = C z_k,
 
 and a prediction lifts the last history once and runs the linear model forward.
+
+With ``relift=True`` the predicted observation is instead fed back into the delay embedding and
+lifted again at every step (pykoop's ``relift_state``, the "local error" of Mamakoukas et al.):
+the same fitted matrices, but a nonlinear one-step predictor (a polynomial NARX model when the
+dictionary is polynomial), no longer a linear Koopman model, so not usable for linear MPC.
 """
 
 from __future__ import annotations
+
+import copy
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
@@ -30,6 +37,7 @@ class EDMDc:
         delay: how the history becomes one row (default: one delay, with past controls).
         alpha: ridge penalty on the Koopman matrix (the estimator of pykoop's ``Edmd``:
             minimize ||Z' - [A B][Z; U]||^2 + alpha ||[A B]||^2).
+        relift: the default prediction mode (see the module docstring).
 
     Example:
         >>> from ekm_lite.systems import DoubleWell
@@ -41,13 +49,19 @@ class EDMDc:
     """
 
     def __init__(self, observables: Dictionary | None = None, delay: TimeDelay | None = None,
-                 alpha: float = 0.0):
+                 alpha: float = 0.0, relift: bool = False):
         if alpha < 0:
             raise ValueError(f"alpha must be >= 0, got {alpha}")
         self.observables = Identity() if observables is None else observables
         self.delay = TimeDelay(1) if delay is None else delay
-        self.alpha = alpha
+        self.alpha, self.relift = alpha, relift
         self.A = self.B = self.C = None
+
+    def with_relift(self, relift: bool = True) -> EDMDc:
+        """The same fitted model with another default prediction mode (matrices are shared)."""
+        other = copy.copy(self)
+        other.relift = relift
+        return other
 
     # ------------------------------------------------------------------ fitting
     @property
@@ -100,14 +114,14 @@ class EDMDc:
         """Lifted state z_T of each window: (B, T+1, n_y), (B, T, n_u) -> (B, n_z)."""
         return self.observables.transform(self.delay.embed(y_hist, u_hist))
 
-    def simulate(self, y_hist, u_hist, u_future, relift: bool = False) -> np.ndarray:
+    def simulate(self, y_hist, u_hist, u_future, relift: bool | None = None) -> np.ndarray:
         """Lifted trajectory z_T, z_{T+1}, ..., z_{T+n}: (B, n + 1, n_z).
 
-        With ``relift=True`` the predicted observation is fed back into the delay embedding and
-        lifted again at every step (pykoop's ``relift_state``, "local error"): a nonlinear
-        predictor that is no longer a Koopman (linear) model. The default is the linear one.
+        Args:
+            relift: re-lift the predicted observation at every step; None uses ``self.relift``.
         """
         self._require_fit()
+        relift = self.relift if relift is None else relift
         y_hist, u_hist, u_future = check_predict_inputs(
             y_hist, u_hist, u_future, self.history, self.n_y, self.n_u)
         z = self.lift(y_hist, u_hist)
@@ -124,7 +138,7 @@ class EDMDc:
             out.append(z)
         return np.stack(out, 1)
 
-    def predict(self, y_hist, u_hist, u_future, relift: bool = False) -> np.ndarray:
+    def predict(self, y_hist, u_hist, u_future, relift: bool | None = None) -> np.ndarray:
         """Predicted outputs at steps T+1..T+n: (B, n, n_out), float64."""
         return self.simulate(y_hist, u_hist, u_future, relift)[:, 1:] @ self.C.T
 
@@ -133,4 +147,5 @@ class EDMDc:
             raise ValueError("EDMDc must be fit before predicting")
 
     def __repr__(self):
-        return f"EDMDc({self.observables!r}, {self.delay!r}, alpha={self.alpha})"
+        mode = ", relift=True" if self.relift else ""
+        return f"EDMDc({self.observables!r}, {self.delay!r}, alpha={self.alpha}{mode})"

@@ -1,0 +1,47 @@
+# Jupyter Book 1.x configuration (Sphinx based; builds fully offline, see INSTALL.md).
+title: "Extended Koopman Models, rebuilt"
+author: ekm_lite contributors
+copyright: "2026"
+only_build_toc_files: true
+
+execute:
+  # Each chapter runs once and is cached in book/_build/.jupyter_cache; a chapter whose code is
+  # unchanged is not executed again. CI builds from the chapters its nbmake run executed.
+  execute_notebooks: cache
+  timeout: 900
+  allow_errors: false
+  stderr_output: remove-warn
+
+parse:
+  myst_enable_extensions:
+    - amsmath
+    - dollarmath
+    - colon_fence
+    - deflist
+
+bibtex_bibfiles:
+  - references.bib
+
+html:
+  use_repository_button: false
+  use_issues_button: false
+  home_page_in_navbar: true
+
+launch_buttons:
+  notebook_interface: jupyterlab
+  binderhub_url: ""
+  thebe: false
+
+sphinx:
+  config:
+    # Everything the pages load comes from the book itself: scripts/setup.sh puts these npm
+    # packages into book/_vendor, served as a static path. (Not under _static: Jupyter Book
+    # would add a <script> tag for every .js file it finds there. Keep book/ free of a
+    # _static folder, or it globs this path too.)
+    html_static_path: [_vendor]
+    mathjax_path: mathjax/tex-chtml.js
+    nb_ipywidgets_js:
+      require.js: {}
+      html-manager/embed-amd.js: {}
+    bibtex_reference_style: author_year
+    html_show_copyright: false
