@@ -18,7 +18,13 @@ import torch
 
 import ekm_lite as ek
 from ekm_lite.baselines import (
-    RBF, CarlemanDoubleWell, EDMDc, Identity, OracleDoubleWell, Polynomial, TimeDelay,
+    RBF,
+    CarlemanDoubleWell,
+    EDMDc,
+    Identity,
+    OracleDoubleWell,
+    Polynomial,
+    TimeDelay,
 )
 from ekm_lite.evaluate import heldout_windows, horizon_table
 from ekm_lite.metrics import format_table
@@ -57,7 +63,7 @@ def main() -> None:
         model.fit(data)
         fit_times[name] = time.perf_counter() - start
         predictors[name] = model
-    for name, model in edmd_variants().items():  # relifted: nonlinear, not a Koopman model
+    for name in fit_times:  # relifted: the same fit as a nonlinear predictor, not Koopman
         predictors[name + ", relifted (NARX, not Koopman)"] = predictors[name].with_relift()
 
     start = time.perf_counter()

@@ -1,4 +1,4 @@
-"""Draw docs/figure.png, the README's figure, from the library (python scripts/make_readme_figure.py).
+"""Draw docs/figure.png, the README's figure: python scripts/make_readme_figure.py
 
 One held-out double-well window in the paper's Figure 2 layout: the truth, the baselines that
 exist, and the physical ceiling.
@@ -13,13 +13,20 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 import ekm_lite as ek  # noqa: E402
 from ekm_lite.baselines import (  # noqa: E402
-    CarlemanDoubleWell, EDMDc, Identity, OracleDoubleWell, Polynomial, TimeDelay,
+    CarlemanDoubleWell,
+    EDMDc,
+    Identity,
+    OracleDoubleWell,
+    Polynomial,
+    TimeDelay,
 )
 from ekm_lite.evaluate import heldout_windows, predict_windows  # noqa: E402
 from ekm_lite.plotting import plot_prediction  # noqa: E402
 
+FIGURE = Path(__file__).resolve().parents[1] / "docs" / "figure.png"
 
-def main(path: Path = Path(__file__).resolve().parents[1] / "docs" / "figure.png") -> None:
+
+def main(path: Path = FIGURE) -> None:
     window = heldout_windows().subset(slice(3, 4))
     edmd = EDMDc(Identity() + Polynomial(3, bias=True), TimeDelay(2)).fit(ek.DoubleWell().dataset())
     predictors = {

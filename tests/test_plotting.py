@@ -1,0 +1,37 @@
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from ekm_lite.baselines import OracleDoubleWell  # noqa: E402
+from ekm_lite.evaluate import heldout_windows  # noqa: E402
+from ekm_lite.plotting import plot_horizon_histogram, plot_prediction  # noqa: E402
+
+
+def test_figure_two_layout_draws_every_prediction():
+    fig, (ax_y, ax_u) = plt.subplots(2, 1)
+    truth = np.sin(np.arange(30) / 5)
+    plot_prediction(ax_y, ax_u, truth, {"koopman": truth + 0.1, "blown up": truth * 1e6},
+                    np.ones((30, 1)), y_past=[0.0, 0.1, 0.2], eps=0.1)
+    labels = [line.get_label() for line in ax_y.get_lines()]
+    assert labels == ["observed history", "true trajectory", "koopman", "blown up"]
+    assert np.isnan(ax_y.get_lines()[-1].get_ydata()[1:]).all()  # huge values are hidden
+    assert len(ax_u.get_lines()) == 1
+    plt.close(fig)
+
+
+def test_histogram_and_explorer():
+    fig, ax = plt.subplots()
+    plot_horizon_histogram(ax, {"a": np.array([1, 2, 3]), "b": np.array([5, 6, 7])})
+    assert "median 2" in ax.get_legend().get_texts()[0].get_text()
+    plt.close(fig)
+
+    from ekm_lite.widgets import prediction_explorer
+
+    windows = heldout_windows(n_windows=20, horizon=30, max_history=2)
+    box = prediction_explorer({"oracle": OracleDoubleWell(1e-2)}, windows, steps=30)
+    slider = box.children[0].children[0]
+    slider.value = 5  # redraws without error
+    assert slider.max == 19
+    plt.close("all")
