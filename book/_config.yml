@@ -44,4 +44,5 @@ sphinx:
       require.js: {}
       html-manager/embed-amd.js: {}
     bibtex_reference_style: author_year
+    nb_render_markdown_format: gfm  # tables in Markdown outputs (horizon tables)
     html_show_copyright: false
