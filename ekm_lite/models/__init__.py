@@ -1,0 +1,35 @@
+"""The three model classes behind one interface: lift, step, rollout, predict."""
+
+from ekm_lite.models.base import LiftedModel, ModelConfig
+from ekm_lite.models.convex import ConvexConfig, ConvexKoopmanModel
+from ekm_lite.models.extended import ExtendedConfig, ExtendedKoopmanModel
+from ekm_lite.models.koopman import KoopmanConfig, KoopmanModel
+
+MODELS = {"koopman": (KoopmanModel, KoopmanConfig), "convex": (ConvexKoopmanModel, ConvexConfig),
+          "extended": (ExtendedKoopmanModel, ExtendedConfig)}
+
+
+def make_model(kind: str, config: str | ModelConfig = "small", **overrides) -> LiftedModel:
+    """Build a model by name: ``make_model("extended", "paper", n_y=40, n_u=12)``.
+
+    Args:
+        kind: "koopman", "convex" or "extended".
+        config: "small", "paper" or a config object of the right class.
+        overrides: config fields to change (with a named config).
+    """
+    if kind not in MODELS:
+        raise ValueError(f"unknown model {kind!r}; choose from {sorted(MODELS)}")
+    model_cls, config_cls = MODELS[kind]
+    if isinstance(config, str):
+        if config not in ("small", "paper"):
+            raise ValueError(f"unknown config {config!r}; choose 'small' or 'paper'")
+        config = getattr(config_cls, config)(**overrides)
+    elif not isinstance(config, config_cls):
+        raise ValueError(f"a {kind} model needs a {config_cls.__name__}, got "
+                         f"{type(config).__name__}")
+    return model_cls(config)
+
+
+__all__ = ["MODELS", "ConvexConfig", "ConvexKoopmanModel", "ExtendedConfig",
+           "ExtendedKoopmanModel", "KoopmanConfig", "KoopmanModel", "LiftedModel",
+           "ModelConfig", "make_model"]

@@ -1,0 +1,61 @@
+"""The Extended Koopman model: convex lifted dynamics of a state-dependent control transform."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from ekm_lite.models.base import LiftedModel
+from ekm_lite.models.convex import ConvexConfig, ConvexDynamics
+from ekm_lite.nets.control_map import ControlMap
+
+
+@dataclass
+class ExtendedConfig(ConvexConfig):
+    """Sizes of :class:`ExtendedKoopmanModel`.
+
+    Attributes:
+        map_width, map_depth: encoder and decoder of the control map (the paper: 512, 2).
+    """
+
+    map_width: int = 512
+    map_depth: int = 2
+
+    @classmethod
+    def paper(cls, **kw):
+        """The paper's sizes: lifting 10 x 512, lifted 256, ICNN 2 x 256, control map 2 x 512."""
+        return super().paper(**{"map_width": 512, "map_depth": 2, **kw})
+
+    @classmethod
+    def small(cls, **kw):
+        """Trains in minutes on a laptop CPU (control map 2 x 64)."""
+        return super().small(**{"map_width": 64, "map_depth": 2, **kw})
+
+
+class ExtendedKoopmanModel(LiftedModel):
+    """z' = g(z, h_z(u)): the paper's "Extended Koopman model".
+
+    Spanbauer & Hunter (2020), "Extended Koopman Models": g is input convex and h_z is a
+    bounded, approximately invertible transformation of the control parameterized by the lifted
+    state. An optimizer works on v = h_z(u) inside the box [-1, 1] (the image of the training
+    controls) and applies u = h_z^{-1}(v). ``control_map`` has ``encode``, ``decode`` and
+    :attr:`v_bounds`; ``dynamics(z, v)`` is convex in (z, v).
+    """
+
+    kind = "extended"
+
+    def __init__(self, config: ExtendedConfig):
+        super().__init__(config)
+        self.dynamics = ConvexDynamics(config.n_z, config.n_u, config.icnn_width,
+                                       config.icnn_depth, config.activation)
+        self.control_map = ControlMap(config.n_z, config.n_u, config.map_width,
+                                      config.map_depth)
+
+    @property
+    def v_bounds(self) -> tuple[float, float]:
+        """The box of transformed controls (normalized units)."""
+        return (-1.0, 1.0)
+
+    def step_normalized(self, z: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return self.dynamics(z, self.control_map.encode(z, u))

@@ -1,0 +1,7 @@
+"""Torch building blocks; they know nothing about systems."""
+
+from ekm_lite.nets.control_map import ControlMap
+from ekm_lite.nets.icnn import ICNN
+from ekm_lite.nets.mlp import ResidualMLP
+
+__all__ = ["ICNN", "ControlMap", "ResidualMLP"]

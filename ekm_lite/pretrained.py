@@ -1,0 +1,72 @@
+"""Shipped weights: name -> model, each with a JSON card that says how it was made.
+
+A checkpoint ``<system>_<kind>.pt`` holds the weights (float16 on disk, float32 when loaded);
+``<system>_<kind>.json`` beside it is the card: the model and training configs, seeds, the data
+parameters, the exact command that trained it, wall time and hardware, and the horizons it
+reached on held-out windows (per window, so a test can recompute a subset exactly).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+
+from ekm_lite.data import atomic_write
+from ekm_lite.models import MODELS, LiftedModel, make_model
+
+PRETRAINED_DIR = Path(__file__).parent / "pretrained"
+
+
+def available() -> list[tuple[str, str]]:
+    """The (system, kind) pairs that ship with the package."""
+    return sorted(tuple(p.stem.rsplit("_", 1)) for p in PRETRAINED_DIR.glob("*.json"))
+
+
+def card(system: str, kind: str) -> dict:
+    """The JSON card of a shipped model."""
+    path = PRETRAINED_DIR / f"{system}_{kind}.json"
+    if not path.exists():
+        names = ", ".join(f"{s}/{k}" for s, k in available()) or "none"
+        raise ValueError(f"no pretrained model {system!r}/{kind!r}; available: {names}")
+    return json.loads(path.read_text())
+
+
+def load_pretrained(system: str, kind: str) -> LiftedModel:
+    """A shipped model, ready to use (eval mode, CPU, float32).
+
+    Args:
+        system: "double_well" (the quadruped follows in a later chapter).
+        kind: "koopman", "convex" or "extended".
+
+    Raises:
+        ValueError: no such model (the message lists what exists).
+
+    Example:
+        >>> model = load_pretrained("double_well", "extended")  # doctest: +SKIP
+        >>> model.predict(y_hist, u_hist, u_future)             # doctest: +SKIP
+    """
+    info = card(system, kind)
+    return load_file(PRETRAINED_DIR / f"{system}_{kind}.pt", info)
+
+
+def load_file(path: Path, info: dict) -> LiftedModel:
+    """Build the card's model and load weights from ``path``."""
+    _, config_cls = MODELS[info["kind"]]
+    model = make_model(info["kind"], config_cls(**info["model_config"]))
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    model.load_state_dict({k: v.float() for k, v in state.items()})
+    return model.eval()
+
+
+def export(model: LiftedModel, path: Path, info: dict, half: bool = True) -> None:
+    """Write weights (float16 if ``half``) and the card beside them, each atomically."""
+    path = Path(path)
+    state = {k: (v.detach().half() if half and v.is_floating_point() else v.detach()).cpu()
+             for k, v in model.state_dict().items()}
+    atomic_write(path, lambda tmp: torch.save(state, tmp))
+    info = {**info, "kind": model.kind, "model_config": model.config.to_dict(),
+            "storage": "float16" if half else "float32"}
+    atomic_write(path.with_suffix(".json"),
+                 lambda tmp: tmp.write_text(json.dumps(info, indent=1) + "\n"))

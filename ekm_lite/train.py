@@ -1,0 +1,261 @@
+"""Multi-step training with the paper's curriculum, atomic checkpoints and resume.
+
+The loss is the paper's: an L2 penalty on the head of the lifted state over an n-step open-loop
+rollout, n raised from 10 to 25 during training, plus, for the Extended Koopman model, the two
+cyclic-consistency terms and the out-of-bounds penalty of the control map, each reported on its
+own. Adam with a cosine learning-rate decay; seeded, CPU by default.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from ekm_lite.data import TrajectorySet, atomic_write
+from ekm_lite.models import LiftedModel, make_model
+
+
+@dataclass
+class TrainConfig:
+    """How to train.
+
+    Attributes:
+        steps: Adam steps.
+        batch: windows per step.
+        lr: peak learning rate (cosine decay to ``lr * lr_final``).
+        rollout_start, rollout_end: the curriculum of rollout lengths (the paper: 10 -> 25),
+            raised linearly over the first ``curriculum_frac`` of the steps.
+        cycle_weight, bounds_weight: weights of the control map's terms (extended model).
+        seed: seeds the initialization and the window sampling.
+        device: "cpu" or "cuda".
+        threads: torch CPU threads (0: torch's default).
+        checkpoint_every: steps between atomic checkpoints (0: only at the end).
+    """
+
+    steps: int = 10_000
+    batch: int = 256
+    lr: float = 1e-3
+    lr_final: float = 0.02
+    rollout_start: int = 10
+    rollout_end: int = 25
+    curriculum_frac: float = 0.7
+    cycle_weight: float = 1.0
+    bounds_weight: float = 1.0
+    grad_clip: float = 1.0
+    seed: int = 0
+    device: str = "cpu"
+    threads: int = 0
+    checkpoint_every: int = 500
+    log_every: int = 100
+
+    def rollout_length(self, step: int) -> int:
+        """The curriculum: rollout length at a given step."""
+        ramp = max(1, int(self.curriculum_frac * self.steps))
+        frac = min(1.0, step / ramp)
+        return int(round(self.rollout_start + frac * (self.rollout_end - self.rollout_start)))
+
+    def learning_rate(self, step: int) -> float:
+        cosine = 0.5 * (1 + math.cos(math.pi * min(1.0, step / max(1, self.steps))))
+        return self.lr * (self.lr_final + (1 - self.lr_final) * cosine)
+
+
+@dataclass
+class TrainResult:
+    model: LiftedModel
+    log: list[dict] = field(default_factory=list)
+    wall_time: float = 0.0
+
+
+class WindowSampler:
+    """Random training windows from a :class:`TrajectorySet`, as normalized-ready tensors."""
+
+    def __init__(self, data: TrajectorySet, history: int, max_rollout: int, device: str,
+                 generator: torch.Generator):
+        self.y = torch.as_tensor(data.y, dtype=torch.float32, device=device)  # (C, L+1, n_y)
+        self.u = torch.as_tensor(data.u, dtype=torch.float32, device=device)  # (C, L, n_u)
+        self.head = torch.as_tensor(data.head, dtype=torch.float32, device=device)
+        self.T, self.n_max = history, max_rollout
+        self.generator = generator
+        self.n_starts = data.u.shape[1] - history - max_rollout + 1
+        if self.n_starts < 1:
+            raise ValueError("trajectories too short for the history and the longest rollout")
+
+    def sample(self, batch: int, n: int):
+        """(y_hist (B,T+1,n_y), u_hist (B,T,n_u), u_future (B,n,n_u), head (B,n+1,n_head))."""
+        c = torch.randint(self.y.shape[0], (batch,), generator=self.generator)
+        s = torch.randint(self.n_starts, (batch,), generator=self.generator)
+        T = self.T
+        obs = s[:, None] + torch.arange(T + 1)  # (B, T+1)
+        ctl = s[:, None] + torch.arange(T + n)  # (B, T+n)
+        hd = s[:, None] + T + torch.arange(n + 1)  # (B, n+1): the head at T..T+n
+        y, u, h = self.y[c[:, None], obs], self.u[c[:, None], ctl], self.head[c[:, None], hd]
+        return y, u[:, :T], u[:, T:], h
+
+
+def losses(model: LiftedModel, batch, generator: torch.Generator | None = None
+           ) -> dict[str, torch.Tensor]:
+    """The training terms on one batch (normalized head units)."""
+    y_hist, u_hist, u_future, head = batch
+    z0 = model.lift(y_hist, u_hist)  # (B, n_z)
+    z = torch.cat([z0[:, None], model.rollout_lifted(z0, u_future)], 1)  # (B, n+1, n_z)
+    n_head = head.shape[-1]
+    target = (head - model.head_mean) / model.head_scale  # (B, n+1, n_head)
+    terms = {"head": (z[..., :n_head] - target).pow(2).mean()}
+    if hasattr(model, "control_map"):
+        observed = z.reshape(-1, z.shape[-1])
+        pick = torch.randint(observed.shape[0], (z0.shape[0],), generator=generator)
+        terms.update(model.control_map.losses(observed[pick].detach(), generator))
+    return terms
+
+
+def save_checkpoint(path: Path, model: LiftedModel, optimizer, step: int, train: TrainConfig,
+                    generator: torch.Generator, log: list, extra: dict | None = None) -> None:
+    """Everything needed to resume, written atomically."""
+    state = {
+        "kind": model.kind, "model_config": model.config.to_dict(), "train_config": asdict(train),
+        "model": model.state_dict(), "optimizer": optimizer.state_dict(), "step": step,
+        "generator": generator.get_state(), "log": log, "extra": extra or {},
+    }
+    atomic_write(Path(path), lambda tmp: torch.save(state, tmp))
+
+
+def build_from_checkpoint(state: dict) -> LiftedModel:
+    """A model of the checkpoint's kind and config, with its weights."""
+    from ekm_lite.models import MODELS
+
+    _, config_cls = MODELS[state["kind"]]
+    model = make_model(state["kind"], config_cls(**state["model_config"]))
+    model.load_state_dict(state["model"])
+    return model
+
+
+def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | None = None,
+          checkpoint: str | Path | None = None, resume: bool = True, progress: bool = True,
+          model_config: str = "small", extra: dict | None = None) -> TrainResult:
+    """Train a model on trajectories with the multi-step loss and the curriculum.
+
+    Args:
+        model: a model, or a kind ("koopman", "convex", "extended") built with
+            ``model_config`` and the data's sizes.
+        data: training trajectories; the head columns the model supervises come first.
+        config: the training configuration.
+        checkpoint: path of the checkpoint to write every ``checkpoint_every`` steps and at
+            the end; if it exists and ``resume`` is set, training continues from it.
+        progress: show a tqdm bar with the running losses.
+        extra: JSON-able metadata stored in the checkpoint (data parameters, the command).
+
+    Example:
+        >>> from ekm_lite.systems import DoubleWell
+        >>> data = DoubleWell().dataset(n_steps=4_000, n_chains=4, cache=False, progress=False)
+        >>> result = train("koopman", data, TrainConfig(steps=2, batch=8), progress=False)
+        >>> len(result.log) > 0
+        True
+    """
+    config = config or TrainConfig()
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    torch.manual_seed(config.seed)
+    if isinstance(model, str):
+        model = make_model(model, model_config, n_y=data.y.shape[-1], n_u=data.u.shape[-1],
+                           head=data.head_names)
+    if len(model.config.head) > data.head.shape[-1] or (
+            tuple(data.head_names[: len(model.config.head)]) != model.config.head):
+        raise ValueError(f"model head {model.config.head} is not the start of the data's "
+                         f"head {data.head_names}")
+    head = data.head[..., : len(model.config.head)]
+    data = TrajectorySet(data.y, data.u, head, model.config.head, data.params)
+    model.set_normalization(data.y, data.u.reshape(-1, data.u.shape[-1]).min(0),
+                            data.u.reshape(-1, data.u.shape[-1]).max(0), data.head)
+    model.to(config.device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
+    generator = torch.Generator().manual_seed(config.seed)
+    log: list[dict] = []
+    start = 0
+    if checkpoint is not None and resume and Path(checkpoint).exists():
+        state = torch.load(checkpoint, map_location=config.device, weights_only=False)
+        if state["kind"] != model.kind or state["model_config"] != model.config.to_dict():
+            raise ValueError(f"checkpoint {checkpoint} holds another model; delete it or pass "
+                             "resume=False")
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        generator.set_state(state["generator"])
+        start, log = state["step"], state["log"]
+
+    sampler = WindowSampler(data, model.config.history, config.rollout_end, config.device,
+                            generator)
+    model.train()
+    began = time.perf_counter()
+    running: dict[str, float] = {}
+    bar = tqdm(range(start, config.steps), initial=start, total=config.steps,
+               disable=not progress, desc=f"train {model.kind}", unit="step")
+    for step in bar:
+        for group in optimizer.param_groups:
+            group["lr"] = config.learning_rate(step)
+        n = config.rollout_length(step)
+        terms = losses(model, sampler.sample(config.batch, n), generator)
+        total = terms["head"]
+        if "cycle_u" in terms:
+            total = total + config.cycle_weight * (terms["cycle_u"] + terms["cycle_v"]) \
+                + config.bounds_weight * terms["bounds"]
+        if not torch.isfinite(total):
+            raise FloatingPointError(f"loss became {total.item()} at step {step}")
+        optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
+        optimizer.step()
+        for key, value in terms.items():
+            running[key] = running.get(key, 0.0) + value.item()
+        if (step + 1) % config.log_every == 0 or step + 1 == config.steps:
+            count = (step % config.log_every) + 1
+            entry = {"step": step + 1, "rollout": n, "lr": config.learning_rate(step),
+                     **{k: v / count for k, v in running.items()}}
+            log.append(entry)
+            running = {}
+            bar.set_postfix({k: f"{v:.2e}" for k, v in entry.items() if k not in ("step",)})
+        if checkpoint is not None and config.checkpoint_every and \
+                (step + 1) % config.checkpoint_every == 0:
+            save_checkpoint(checkpoint, model, optimizer, step + 1, config, generator, log, extra)
+    if checkpoint is not None:
+        save_checkpoint(checkpoint, model, optimizer, config.steps, config, generator, log, extra)
+    model.eval()
+    return TrainResult(model=model, log=log, wall_time=time.perf_counter() - began)
+
+
+def control_map_errors(model, data: TrajectorySet, n: int = 4096, seed: int = 0
+                       ) -> dict[str, float]:
+    """Round-trip and bound errors of an extended model's control map, in % of the bound.
+
+    Evaluated on lifted states of ``n`` random observed histories, with controls on a grid over
+    the whole valid box. Returns worst-case and RMS round-trip errors |h^-1(h(u)) - u| and
+    |h(h^-1(v)) - v| and the largest excursion of h(u) and h^-1(v) outside [-1, 1].
+    """
+    rng = np.random.default_rng(seed)
+    T = model.history
+    c = rng.integers(data.y.shape[0], size=n)
+    s = rng.integers(data.u.shape[1] - T, size=n)
+    y = torch.as_tensor(np.stack([data.y[ci, si:si + T + 1] for ci, si in zip(c, s, strict=True)]),
+                        dtype=torch.float32)
+    u = torch.as_tensor(np.stack([data.u[ci, si:si + T] for ci, si in zip(c, s, strict=True)]),
+                        dtype=torch.float32)
+    with torch.no_grad():
+        z = model.lift(y, u)
+        grid = torch.linspace(-1, 1, 21)
+        zz = z.repeat_interleave(len(grid), 0)
+        g = grid.repeat(n)[:, None].expand(-1, model.config.n_u)
+        h = model.control_map
+        hu, hv = h.encode(zz, g), h.decode(zz, g)
+        err_u, err_v = (h.decode(zz, hu) - g).abs(), (h.encode(zz, hv) - g).abs()
+        out_u = torch.relu(hu.abs() - 1).max()
+        out_v = torch.relu(hv.abs() - 1).max()
+    # normalized units: the bound is 1, so an error of 0.02 is 2% of the control bound
+    return {"roundtrip_u_max_pct": 100 * float(err_u.max()),
+            "roundtrip_u_rms_pct": 100 * float(err_u.pow(2).mean().sqrt()),
+            "roundtrip_v_max_pct": 100 * float(err_v.max()),
+            "roundtrip_v_rms_pct": 100 * float(err_v.pow(2).mean().sqrt()),
+            "out_of_bounds_max_pct": 100 * float(torch.maximum(out_u, out_v))}
