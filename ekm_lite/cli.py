@@ -57,6 +57,7 @@ def measure(model, data=None) -> dict:
 def cmd_train(args) -> None:
     overrides = {kv.split("=", 1)[0]: _value(kv.split("=", 1)[1]) for kv in args.set}
     data = DoubleWell().dataset(n_steps=args.data_steps, seed=0)
+    torch.manual_seed(args.seed)  # the initialization; train() seeds the sampling
     model = make_model(args.model, args.config, n_y=1, n_u=1, head=tuple(args.head),
                        **overrides)
     cfg = TrainConfig(steps=args.steps, batch=args.batch, lr=args.lr,

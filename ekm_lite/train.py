@@ -137,18 +137,22 @@ def build_from_checkpoint(state: dict) -> LiftedModel:
 
 def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | None = None,
           checkpoint: str | Path | None = None, resume: bool = True, progress: bool = True,
-          model_config: str = "small", extra: dict | None = None) -> TrainResult:
+          model_config: str = "small", extra: dict | None = None,
+          stop_at: int | None = None) -> TrainResult:
     """Train a model on trajectories with the multi-step loss and the curriculum.
 
     Args:
         model: a model, or a kind ("koopman", "convex", "extended") built with
-            ``model_config`` and the data's sizes.
+            ``model_config`` and the data's sizes after seeding torch with ``config.seed``.
+            A model passed in keeps its initialization: seed torch before building it.
         data: training trajectories; the head columns the model supervises come first.
         config: the training configuration.
         checkpoint: path of the checkpoint to write every ``checkpoint_every`` steps and at
             the end; if it exists and ``resume`` is set, training continues from it.
         progress: show a tqdm bar with the running losses.
         extra: JSON-able metadata stored in the checkpoint (data parameters, the command).
+        stop_at: stop (and checkpoint) after this step, as an interruption would; the same
+            call without it resumes and finishes the schedule of ``config.steps``.
 
     Example:
         >>> from ekm_lite.systems import DoubleWell
@@ -192,7 +196,8 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
     model.train()
     began = time.perf_counter()
     running: dict[str, float] = {}
-    bar = tqdm(range(start, config.steps), initial=start, total=config.steps,
+    end = config.steps if stop_at is None else min(stop_at, config.steps)
+    bar = tqdm(range(start, end), initial=start, total=config.steps,
                disable=not progress, desc=f"train {model.kind}", unit="step")
     for step in bar:
         for group in optimizer.param_groups:
@@ -222,7 +227,7 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
                 (step + 1) % config.checkpoint_every == 0:
             save_checkpoint(checkpoint, model, optimizer, step + 1, config, generator, log, extra)
     if checkpoint is not None:
-        save_checkpoint(checkpoint, model, optimizer, config.steps, config, generator, log, extra)
+        save_checkpoint(checkpoint, model, optimizer, end, config, generator, log, extra)
     model.eval()
     return TrainResult(model=model, log=log, wall_time=time.perf_counter() - began)
 

@@ -118,7 +118,7 @@ class LiftedModel(nn.Module):
         raise NotImplementedError
 
     def head(self, z: torch.Tensor) -> torch.Tensor:
-        """The supervised quantities of lifted states, physical units: (..., n_z) -> (..., n_head)."""
+        """Supervised quantities of lifted states, physical units: (..., n_z) -> (..., n_head)."""
         return z[..., : len(self.config.head)] * self.head_scale + self.head_mean
 
     def rollout_lifted(self, z: torch.Tensor, u_future: torch.Tensor) -> torch.Tensor:

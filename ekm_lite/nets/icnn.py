@@ -57,7 +57,7 @@ class ICNN(nn.Module):
         self.W_out = nn.Linear(n_in, n_out)
         # U[l][j]: hidden layer j -> hidden layer l+1 (j <= l), stored as raw parameters
         self.U = nn.ParameterList(
-            nn.Parameter(torch.empty(width, width * (l + 1))) for l in range(depth - 1))
+            nn.Parameter(torch.empty(width, width * (k + 1))) for k in range(depth - 1))
         self.U_out = nn.Parameter(torch.empty(n_out, width * depth))
         for raw in self.U:  # softplus(raw) ~ 1 / fan_in at the start
             nn.init.constant_(raw, _inv_softplus(1.0 / raw.shape[1]))
@@ -70,9 +70,9 @@ class ICNN(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         hidden = [self.act(self.W[0](x))]  # (B, width)
-        for l, raw in enumerate(self.U):
+        for k, raw in enumerate(self.U):
             s = torch.cat(hidden, -1) @ self.positive(raw).T  # (B, width), non-negative mix
-            hidden.append(self.act(s + self.W[l + 1](x)))
+            hidden.append(self.act(s + self.W[k + 1](x)))
         return torch.cat(hidden, -1) @ self.positive(self.U_out).T + self.W_out(x)  # (B, n_out)
 
 
