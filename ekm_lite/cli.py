@@ -11,6 +11,7 @@ command again to continue); with ``--export`` it stores float16 weights and a JS
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import shlex
 import sys
@@ -62,7 +63,9 @@ def cmd_train(args) -> None:
                        **overrides)
     cfg = TrainConfig(steps=args.steps, batch=args.batch, lr=args.lr,
                       rollout_start=args.rollout[0], rollout_end=args.rollout[1],
-                      seed=args.seed, device=args.device, threads=args.threads)
+                      seed=args.seed, device=args.device, threads=args.threads,
+                      cycle_weight=args.cycle_weight, bounds_weight=args.cycle_weight,
+                      polish_steps=args.polish_steps, polish_weight=args.polish_weight)
     ckpt = Path(args.checkpoint_dir) / f"double_well_{args.model}.ckpt"
     command = "ekm-lite " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     start = time.perf_counter()
@@ -77,8 +80,9 @@ def cmd_train(args) -> None:
         "system": "double_well", "command": command, "train_config": cfg.__dict__,
         "data": data.params, "seed": args.seed,
         "wall_time_s": round(result.wall_time, 1),
-        "hardware": f"{platform.machine()} {platform.processor()}".strip() +
-                    f", {torch.get_num_threads()} torch threads, device {args.device}",
+        "wall_time_complete": result.wall_time_complete,
+        "hardware": f"{platform.machine()}, {os.cpu_count()} cores, "
+                    f"{torch.get_num_threads()} torch threads, device {args.device}",
         "torch": torch.__version__, "final_losses": result.log[-1],
     }
     export(result.model, path, info)
@@ -114,6 +118,11 @@ def main(argv: list[str] | None = None) -> None:
     t.add_argument("--batch", type=int, default=256)
     t.add_argument("--lr", type=float, default=1e-3)
     t.add_argument("--rollout", type=int, nargs=2, default=(10, 25), metavar=("START", "END"))
+    t.add_argument("--cycle-weight", type=float, default=1.0,
+                   help="weight of the control map's cyclic and bound terms (extended)")
+    t.add_argument("--polish-steps", type=int, default=0,
+                   help="extra steps with the control map's terms weighted --polish-weight")
+    t.add_argument("--polish-weight", type=float, default=100.0)
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--device", default="cpu")
     t.add_argument("--threads", type=int, default=0)

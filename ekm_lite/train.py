@@ -36,6 +36,9 @@ class TrainConfig:
         device: "cpu" or "cuda".
         threads: torch CPU threads (0: torch's default).
         checkpoint_every: steps between atomic checkpoints (0: only at the end).
+        polish_steps: extra steps after ``steps`` (extended model) at the final learning rate
+            and the longest rollout, with the control map's terms weighted ``polish_weight``:
+            they tighten invertibility and bounds once the dynamics have converged.
     """
 
     steps: int = 10_000
@@ -53,6 +56,12 @@ class TrainConfig:
     threads: int = 0
     checkpoint_every: int = 500
     log_every: int = 100
+    polish_steps: int = 0
+    polish_weight: float = 100.0
+
+    @property
+    def total_steps(self) -> int:
+        return self.steps + self.polish_steps
 
     def rollout_length(self, step: int) -> int:
         """The curriculum: rollout length at a given step."""
@@ -61,6 +70,8 @@ class TrainConfig:
         return int(round(self.rollout_start + frac * (self.rollout_end - self.rollout_start)))
 
     def learning_rate(self, step: int) -> float:
+        if step >= self.steps:  # polishing
+            return self.lr * self.lr_final
         cosine = 0.5 * (1 + math.cos(math.pi * min(1.0, step / max(1, self.steps))))
         return self.lr * (self.lr_final + (1 - self.lr_final) * cosine)
 
@@ -69,7 +80,8 @@ class TrainConfig:
 class TrainResult:
     model: LiftedModel
     log: list[dict] = field(default_factory=list)
-    wall_time: float = 0.0
+    wall_time: float = 0.0  # over all runs of a resumed training, where the checkpoint knew it
+    wall_time_complete: bool = True  # False: resumed from a checkpoint without its wall time
 
 
 class WindowSampler:
@@ -115,12 +127,14 @@ def losses(model: LiftedModel, batch, generator: torch.Generator | None = None
 
 
 def save_checkpoint(path: Path, model: LiftedModel, optimizer, step: int, train: TrainConfig,
-                    generator: torch.Generator, log: list, extra: dict | None = None) -> None:
+                    generator: torch.Generator, log: list, extra: dict | None = None,
+                    wall_time: float | None = None) -> None:
     """Everything needed to resume, written atomically."""
     state = {
         "kind": model.kind, "model_config": model.config.to_dict(), "train_config": asdict(train),
         "model": model.state_dict(), "optimizer": optimizer.state_dict(), "step": step,
         "generator": generator.get_state(), "log": log, "extra": extra or {},
+        "wall_time": wall_time,
     }
     atomic_write(Path(path), lambda tmp: torch.save(state, tmp))
 
@@ -180,7 +194,7 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     generator = torch.Generator().manual_seed(config.seed)
     log: list[dict] = []
-    start = 0
+    start, earlier = 0, 0.0
     if checkpoint is not None and resume and Path(checkpoint).exists():
         state = torch.load(checkpoint, map_location=config.device, weights_only=False)
         if state["kind"] != model.kind or state["model_config"] != model.config.to_dict():
@@ -190,14 +204,16 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
         optimizer.load_state_dict(state["optimizer"])
         generator.set_state(state["generator"])
         start, log = state["step"], state["log"]
+        earlier = state.get("wall_time")  # None: a checkpoint that did not record it
 
     sampler = WindowSampler(data, model.config.history, config.rollout_end, config.device,
                             generator)
     model.train()
     began = time.perf_counter()
     running: dict[str, float] = {}
-    end = config.steps if stop_at is None else min(stop_at, config.steps)
-    bar = tqdm(range(start, end), initial=start, total=config.steps,
+    end = config.total_steps if stop_at is None else min(stop_at, config.total_steps)
+    elapsed = lambda: None if earlier is None else earlier + time.perf_counter() - began  # noqa
+    bar = tqdm(range(start, end), initial=start, total=config.total_steps,
                disable=not progress, desc=f"train {model.kind}", unit="step")
     for step in bar:
         for group in optimizer.param_groups:
@@ -206,8 +222,11 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
         terms = losses(model, sampler.sample(config.batch, n), generator)
         total = terms["head"]
         if "cycle_u" in terms:
-            total = total + config.cycle_weight * (terms["cycle_u"] + terms["cycle_v"]) \
-                + config.bounds_weight * terms["bounds"]
+            polishing = step >= config.steps
+            w_cycle = config.polish_weight if polishing else config.cycle_weight
+            w_bounds = config.polish_weight if polishing else config.bounds_weight
+            total = total + w_cycle * (terms["cycle_u"] + terms["cycle_v"]) \
+                + w_bounds * terms["bounds"]
         if not torch.isfinite(total):
             raise FloatingPointError(f"loss became {total.item()} at step {step}")
         optimizer.zero_grad(set_to_none=True)
@@ -216,7 +235,7 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
         optimizer.step()
         for key, value in terms.items():
             running[key] = running.get(key, 0.0) + value.item()
-        if (step + 1) % config.log_every == 0 or step + 1 == config.steps:
+        if (step + 1) % config.log_every == 0 or step + 1 == config.total_steps:
             count = (step % config.log_every) + 1
             entry = {"step": step + 1, "rollout": n, "lr": config.learning_rate(step),
                      **{k: v / count for k, v in running.items()}}
@@ -225,11 +244,16 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
             bar.set_postfix({k: f"{v:.2e}" for k, v in entry.items() if k not in ("step",)})
         if checkpoint is not None and config.checkpoint_every and \
                 (step + 1) % config.checkpoint_every == 0:
-            save_checkpoint(checkpoint, model, optimizer, step + 1, config, generator, log, extra)
+            save_checkpoint(checkpoint, model, optimizer, step + 1, config, generator, log, extra,
+                            elapsed())
     if checkpoint is not None:
-        save_checkpoint(checkpoint, model, optimizer, end, config, generator, log, extra)
+        save_checkpoint(checkpoint, model, optimizer, end, config, generator, log, extra,
+                        elapsed())
     model.eval()
-    return TrainResult(model=model, log=log, wall_time=time.perf_counter() - began)
+    total = elapsed()
+    return TrainResult(model=model, log=log,
+                       wall_time=time.perf_counter() - began if total is None else total,
+                       wall_time_complete=total is not None)
 
 
 def control_map_errors(model, data: TrajectorySet, n: int = 4096, seed: int = 0

@@ -65,3 +65,11 @@ def test_resume_refuses_another_model(data, tmp_path):
     with pytest.raises(ValueError, match="holds another model"):
         train(fresh("convex", icnn_width=8), data, quick(),
               checkpoint=ckpt, progress=False)
+
+
+def test_polish_steps_follow_the_schedule(data):
+    cfg = quick(steps=20, polish_steps=10, polish_weight=50.0)
+    assert cfg.total_steps == 30
+    assert cfg.learning_rate(25) == pytest.approx(cfg.lr * cfg.lr_final)
+    result = train(fresh("extended", icnn_width=8, map_width=8), data, cfg, progress=False)
+    assert result.log[-1]["step"] == 30 and result.log[-1]["rollout"] == cfg.rollout_end
