@@ -1,7 +1,7 @@
 """Draw docs/figure.png, the README's figure: python scripts/make_readme_figure.py
 
-One held-out double-well window in the paper's Figure 2 layout: the truth, the baselines that
-exist, and the physical ceiling.
+One held-out double-well window in the paper's Figure 2 layout: the truth, the baselines, the
+shipped neural models, and the physical ceiling.
 """
 
 from pathlib import Path
@@ -22,6 +22,7 @@ from ekm_lite.baselines import (  # noqa: E402
 )
 from ekm_lite.evaluate import heldout_windows, predict_windows  # noqa: E402
 from ekm_lite.plotting import plot_prediction  # noqa: E402
+from ekm_lite.pretrained import available, load_pretrained  # noqa: E402
 
 FIGURE = Path(__file__).resolve().parents[1] / "docs" / "figure.png"
 
@@ -30,10 +31,15 @@ def main(path: Path = FIGURE) -> None:
     window = heldout_windows().subset(slice(3, 4))
     edmd = EDMDc(Identity() + Polynomial(3, bias=True), TimeDelay(2)).fit(ek.DoubleWell().dataset())
     predictors = {
-        "Carleman, order 5": CarlemanDoubleWell(5),
         "EDMDc, cubic of 2 delays": edmd,
+        "Carleman, order 5": CarlemanDoubleWell(5),
         "oracle, velocity off by 0.01": OracleDoubleWell(1e-2),
     }
+    shipped = {"extended": "Extended Koopman", "convex": "Convex Koopman",
+               "koopman": "traditional Koopman"}
+    for system, kind in available():
+        if system == "double_well":
+            predictors[shipped[kind]] = load_pretrained(system, kind)
     steps = 120
     predictions = {n: predict_windows(p, window)[0, :steps, 0] for n, p in predictors.items()}
     fig, (ax_y, ax_u) = plt.subplots(2, 1, figsize=(9, 4.2), sharex=True,

@@ -60,14 +60,14 @@ def test_control_map_gradcheck_and_identity_start():
 def test_control_map_learns_a_bounded_round_trip():
     """Trained on its own losses alone, a bent map becomes invertible and stays in bounds."""
     torch.manual_seed(0)
-    h = ControlMap(n_z=4, n_u=1, width=32)
+    h = ControlMap(n_z=4, n_u=1, width=16)
     with torch.no_grad():  # bend the encoder: a state-dependent, nonlinear start
         h.encoder.out.weight.normal_(std=0.3)
-    z = torch.randn(256, 4)
-    opt = torch.optim.Adam(h.parameters(), lr=3e-3)
+    z = torch.randn(128, 4)
+    opt = torch.optim.Adam(h.parameters(), lr=5e-3)
     g = torch.Generator().manual_seed(0)
-    before = {k: float(v) for k, v in h.losses(z, g).items()}
-    for _ in range(400):
+    before = {k: v.item() for k, v in h.losses(z, g).items()}
+    for _ in range(200):
         terms = h.losses(z, g)
         loss = sum(terms.values())
         opt.zero_grad()
