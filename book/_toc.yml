@@ -8,6 +8,8 @@ parts:
     chapters:
       - file: 02_deep_koopman
       - file: 03_convex_koopman
+      - file: 04_extended_koopman
+      - file: 05_double_well_results
   - caption: Back matter
     chapters:
       - file: bibliography
