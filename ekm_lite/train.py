@@ -100,12 +100,13 @@ class WindowSampler:
 
     def sample(self, batch: int, n: int):
         """(y_hist (B,T+1,n_y), u_hist (B,T,n_u), u_future (B,n,n_u), head (B,n+1,n_head))."""
-        c = torch.randint(self.y.shape[0], (batch,), generator=self.generator)
-        s = torch.randint(self.n_starts, (batch,), generator=self.generator)
+        device = self.y.device  # indices drawn on the CPU generator, then moved
+        c = torch.randint(self.y.shape[0], (batch,), generator=self.generator).to(device)
+        s = torch.randint(self.n_starts, (batch,), generator=self.generator).to(device)
         T = self.T
-        obs = s[:, None] + torch.arange(T + 1)  # (B, T+1)
-        ctl = s[:, None] + torch.arange(T + n)  # (B, T+n)
-        hd = s[:, None] + T + torch.arange(n + 1)  # (B, n+1): the head at T..T+n
+        obs = s[:, None] + torch.arange(T + 1, device=device)  # (B, T+1)
+        ctl = s[:, None] + torch.arange(T + n, device=device)  # (B, T+n)
+        hd = s[:, None] + T + torch.arange(n + 1, device=device)  # (B, n+1): head at T..T+n
         y, u, h = self.y[c[:, None], obs], self.u[c[:, None], ctl], self.head[c[:, None], hd]
         return y, u[:, :T], u[:, T:], h
 
@@ -121,7 +122,7 @@ def losses(model: LiftedModel, batch, generator: torch.Generator | None = None
     terms = {"head": (z[..., :n_head] - target).pow(2).mean()}
     if hasattr(model, "control_map"):
         observed = z.reshape(-1, z.shape[-1])
-        pick = torch.randint(observed.shape[0], (z0.shape[0],), generator=generator)
+        pick = torch.randint(observed.shape[0], (z0.shape[0],), generator=generator).to(z.device)
         terms.update(model.control_map.losses(observed[pick].detach(), generator))
     return terms
 

@@ -56,8 +56,9 @@ class ControlMap(nn.Module):
         penalty of h(u) and h^-1(v) outside [-1, 1].
         """
         shape = (z.shape[0], self.n_u)
-        u = torch.rand(shape, generator=generator, device=z.device, dtype=z.dtype) * 2 - 1
-        v = torch.rand(shape, generator=generator, device=z.device, dtype=z.dtype) * 2 - 1
+        # sampled on the CPU (the generator's device), then moved: the same draws on any device
+        u = (torch.rand(shape, generator=generator, dtype=z.dtype) * 2 - 1).to(z.device)
+        v = (torch.rand(shape, generator=generator, dtype=z.dtype) * 2 - 1).to(z.device)
         hu, hinv_v = self.encode(z, u), self.decode(z, v)
         return {
             "cycle_u": (self.decode(z, hu) - u).pow(2).mean(),
