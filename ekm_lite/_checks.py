@@ -47,13 +47,24 @@ def check_batch(names: Sequence[str], arrays: Sequence[np.ndarray]) -> int:
     return sizes[0]
 
 
-def check_bounds(name: str, array: np.ndarray, low: float, high: float, tol: float = 1e-9) -> None:
-    """Raise ValueError if any entry of ``array`` lies outside ``[low, high]`` (up to ``tol``)."""
-    if array.size and (array.min() < low - tol or array.max() > high + tol):
+def check_bounds(name: str, array: np.ndarray, low, high, tol: float = 1e-9,
+                 context: str = "") -> None:
+    """Raise ValueError if any entry of ``array`` lies outside ``[low, high]`` (up to ``tol``).
+
+    ``low`` and ``high`` are scalars or per-column bounds (broadcast along the last axis);
+    ``context`` is appended to the message (for example which box the bounds are).
+    """
+    low, high = np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
+    if array.size and (np.any(array < low - tol) or np.any(array > high + tol)):
         raise ValueError(
-            f"{name} must lie in [{low:g}, {high:g}], got values in "
+            f"{name} must lie in [{_fmt(low)}, {_fmt(high)}]{context}, got values in "
             f"[{array.min():g}, {array.max():g}]"
         )
+
+
+def _fmt(bound: np.ndarray) -> str:
+    flat = np.unique(bound)
+    return f"{flat[0]:g}" if flat.size == 1 else str(bound.tolist())
 
 
 def check_predict_inputs(
@@ -63,11 +74,13 @@ def check_predict_inputs(
     history: int,
     n_y: int,
     n_u: int,
-    u_bounds: tuple[float, float] | None = None,
+    u_bounds: tuple | None = None,
+    bounds_context: str = "",
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Validate the three arrays of the ``predict`` convention and return them as float64.
 
-    Shapes: ``y_hist`` (B, T+1, n_y), ``u_hist`` (B, T, n_u), ``u_future`` (B, n, n_u).
+    Shapes: ``y_hist`` (B, T+1, n_y), ``u_hist`` (B, T, n_u), ``u_future`` (B, n, n_u);
+    ``u_bounds`` = (low, high), scalars or per control (see :func:`check_bounds`).
     """
     y_hist = as_float_array("y_hist", y_hist, 3, n_y)
     u_hist = as_float_array("u_hist", u_hist, 3, n_u)
@@ -82,6 +95,6 @@ def check_predict_inputs(
     if u_future.shape[1] < 1:
         raise ValueError("u_future must hold at least one control")
     if u_bounds is not None:
-        check_bounds("u_hist", u_hist, *u_bounds)
-        check_bounds("u_future", u_future, *u_bounds)
+        check_bounds("u_hist", u_hist, *u_bounds, context=bounds_context)
+        check_bounds("u_future", u_future, *u_bounds, context=bounds_context)
     return y_hist, u_hist, u_future

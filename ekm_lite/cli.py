@@ -24,7 +24,7 @@ import torch
 from ekm_lite.evaluate import heldout_windows, horizons
 from ekm_lite.metrics import horizon_stats
 from ekm_lite.models import make_model
-from ekm_lite.pretrained import PRETRAINED_DIR, export, load_file, load_pretrained
+from ekm_lite.pretrained import PRETRAINED_DIR, as_stored, export, load_pretrained
 from ekm_lite.systems import DoubleWell
 from ekm_lite.train import TrainConfig, control_map_errors, train
 
@@ -85,9 +85,7 @@ def cmd_train(args) -> None:
                     f"{torch.get_num_threads()} torch threads, device {args.device}",
         "torch": torch.__version__, "final_losses": result.log[-1],
     }
-    export(result.model, path, info)
-    shipped = load_file(path, {"kind": result.model.kind,
-                               "model_config": result.model.config.to_dict()})
+    shipped = as_stored(result.model.cpu())
     info.update(measure(shipped, data))  # horizons of the stored (float16) weights
     export(shipped, path, info)
     s1, s2 = info["stats_eps0.1"], info["stats_eps0.2"]

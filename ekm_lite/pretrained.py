@@ -8,6 +8,7 @@ reached on held-out windows (per window, so a test can recompute a subset exactl
 
 from __future__ import annotations
 
+import copy
 import json
 from pathlib import Path
 
@@ -58,6 +59,17 @@ def load_file(path: Path, info: dict) -> LiftedModel:
     state = torch.load(path, map_location="cpu", weights_only=True)
     model.load_state_dict({k: v.float() for k, v in state.items()})
     return model.eval()
+
+
+def as_stored(model: LiftedModel) -> LiftedModel:
+    """A copy of ``model`` with its weights rounded to float16, as :func:`load_pretrained` gives
+    them back (measure this one, so the card describes the shipped weights)."""
+    stored = copy.deepcopy(model).eval()
+    with torch.no_grad():
+        for tensor in stored.state_dict().values():
+            if tensor.is_floating_point():
+                tensor.copy_(tensor.half().float())
+    return stored
 
 
 def export(model: LiftedModel, path: Path, info: dict, half: bool = True) -> None:

@@ -46,7 +46,8 @@ def test_predict_rejects_bad_input(kind):
         model.predict(np.zeros((2, 4, 1)), u, uf)
     with pytest.raises(ValueError, match="NaN or inf"):
         model.predict(y, u, np.full((2, 5, 1), np.nan))
-    with pytest.raises(ValueError, match="leaves the control box"):
+    box = r"u_future must lie in \[-5, 5\] \(the control box the model was trained on\)"
+    with pytest.raises(ValueError, match=box):
         model.predict(y, u, np.full((2, 5, 1), 5.5))
     with pytest.raises(ValueError, match="batch sizes differ"):
         model.predict(y, u[:1], uf)

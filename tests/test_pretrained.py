@@ -2,9 +2,19 @@
 
 import numpy as np
 import pytest
+import torch
 
 from ekm_lite.evaluate import heldout_windows, horizons
-from ekm_lite.pretrained import PRETRAINED_DIR, available, card, load_pretrained
+from ekm_lite.models import make_model
+from ekm_lite.pretrained import (
+    PRETRAINED_DIR,
+    as_stored,
+    available,
+    card,
+    export,
+    load_file,
+    load_pretrained,
+)
 
 SHIPPED = available()
 SUBSET = slice(0, 100)  # recomputed exactly: the first 100 of the card's 1,000 windows
@@ -46,3 +56,16 @@ def test_horizons_match_the_card(system, kind):
     for eps in (0.1, 0.2):
         expected = np.asarray(info[f"horizons_eps{eps:g}"])[SUBSET]
         np.testing.assert_array_equal(horizons(model, subset, eps), expected)
+
+
+def test_as_stored_is_what_loading_the_export_gives(tmp_path):
+    torch.manual_seed(0)
+    model = make_model("extended", "small", n_z=8, lift_width=16, lift_depth=2, icnn_width=8,
+                       map_width=8)
+    export(model, tmp_path / "m.pt", {"system": "test"})
+    info = {"kind": model.kind, "model_config": model.config.to_dict()}
+    loaded = load_file(tmp_path / "m.pt", info)
+    stored = as_stored(model)
+    for key, value in loaded.state_dict().items():
+        torch.testing.assert_close(stored.state_dict()[key], value, rtol=0, atol=0)
+    assert not list(tmp_path.glob("*.tmp"))

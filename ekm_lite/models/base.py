@@ -141,13 +141,9 @@ class LiftedModel(nn.Module):
         Raises:
             ValueError: wrong shapes, NaN / inf, or controls outside the training box.
         """
-        low, high = self.u_bounds
         y_hist, u_hist, u_future = check_predict_inputs(
-            y_hist, u_hist, u_future, self.history, self.config.n_y, self.config.n_u)
-        for name, u in (("u_hist", u_hist), ("u_future", u_future)):
-            if u.size and (np.any(u < low - 1e-6) or np.any(u > high + 1e-6)):
-                raise ValueError(f"{name} leaves the control box the model was trained on "
-                                 f"[{low.tolist()}, {high.tolist()}]")
+            y_hist, u_hist, u_future, self.history, self.config.n_y, self.config.n_u,
+            self.u_bounds, bounds_context=" (the control box the model was trained on)")
         device = self.y_mean.device
         t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=device)  # noqa: E731
         out = self.rollout(self.lift(t(y_hist), t(u_hist)), t(u_future))
