@@ -33,6 +33,8 @@ EPS = (0.1, 0.2)
 
 
 def _value(text: str):
+    if text.lower() in ("true", "false"):
+        return text.lower() == "true"
     for cast in (int, float):
         try:
             return cast(text)

@@ -263,7 +263,8 @@ def control_map_errors(model, data: TrajectorySet, n: int = 4096, seed: int = 0
 
     Evaluated on lifted states of ``n`` random observed histories, with controls on a grid over
     the whole valid box. Returns worst-case and RMS round-trip errors |h^-1(h(u)) - u| and
-    |h(h^-1(v)) - v| and the largest excursion of h(u) and h^-1(v) outside [-1, 1].
+    |h(h^-1(v)) - v| and the largest excursion of h(u) (and, for a bounded decoder, h^-1(v))
+    outside [-1, 1].
     """
     rng = np.random.default_rng(seed)
     T = model.history
@@ -282,7 +283,8 @@ def control_map_errors(model, data: TrajectorySet, n: int = 4096, seed: int = 0
         hu, hv = h.encode(zz, g), h.decode(zz, g)
         err_u, err_v = (h.decode(zz, hu) - g).abs(), (h.encode(zz, hv) - g).abs()
         out_u = torch.relu(hu.abs() - 1).max()
-        out_v = torch.relu(hv.abs() - 1).max()
+        # an unbounded decoder may leave the control box by design: only h(u) is checked then
+        out_v = torch.relu(hv.abs() - 1).max() if h.bound_decoder else torch.zeros(())
     # normalized units: the bound is 1, so an error of 0.02 is 2% of the control bound
     return {"roundtrip_u_max_pct": 100 * float(err_u.max()),
             "roundtrip_u_rms_pct": 100 * float(err_u.pow(2).mean().sqrt()),

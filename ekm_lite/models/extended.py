@@ -17,10 +17,14 @@ class ExtendedConfig(ConvexConfig):
 
     Attributes:
         map_width, map_depth: encoder and decoder of the control map (the paper: 512, 2).
+        bound_decoder: also keep h_z^{-1} of the v-box inside the control box (h_z a bijection
+            of the box onto itself); False lets the image of the controls shift with z (see
+            :mod:`ekm_lite.nets.control_map`).
     """
 
     map_width: int = 512
     map_depth: int = 2
+    bound_decoder: bool = True
 
     @classmethod
     def paper(cls, **kw):
@@ -50,7 +54,7 @@ class ExtendedKoopmanModel(LiftedModel):
         self.dynamics = ConvexDynamics(config.n_z, config.n_u, config.icnn_width,
                                        config.icnn_depth, config.activation)
         self.control_map = ControlMap(config.n_z, config.n_u, config.map_width,
-                                      config.map_depth)
+                                      config.map_depth, config.bound_decoder)
 
     @property
     def v_bounds(self) -> tuple[float, float]:

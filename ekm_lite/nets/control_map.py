@@ -7,6 +7,15 @@ by u = h_z^{-1}(v). Here h and h^{-1} are an encoder and a decoder, each a 2-lay
 on (z, control), trained to be inverse to each other (two cyclic-consistency losses) and to stay
 in range (a quadratic penalty on out-of-bounds values), as in the paper. Controls and latent
 values are in normalized units: the valid box is [-1, 1]^n_u on both sides.
+
+Which values must stay in range is a design choice the paper leaves open. With
+``bound_decoder=True`` both h(u) and h^{-1}(v) are penalized outside the box, so h_z becomes a
+bijection of the box onto itself: it may bend the control but not shift it. With
+``bound_decoder=False`` only h(u) of valid controls must stay in the box; h_z^{-1}(v) may
+leave the control box, so the image of the valid controls is a state-dependent part of the
+v-box (an optimizer then constrains v to that image, as for any tighter control limit). This
+lets h_z add a state-dependent offset, the way a force adds to the double well's potential
+force.
 """
 
 from __future__ import annotations
@@ -32,9 +41,11 @@ class ControlMap(nn.Module):
         True
     """
 
-    def __init__(self, n_z: int, n_u: int, width: int = 512, depth: int = 2):
+    def __init__(self, n_z: int, n_u: int, width: int = 512, depth: int = 2,
+                 bound_decoder: bool = True):
         super().__init__()
         self.n_z, self.n_u = n_z, n_u
+        self.bound_decoder = bound_decoder
         self.encoder = ResidualMLP(n_z + n_u, n_u, width, depth, zero_last=True)
         self.decoder = ResidualMLP(n_z + n_u, n_u, width, depth, zero_last=True)
 
@@ -53,15 +64,18 @@ class ControlMap(nn.Module):
         Samples one random valid control u and one random valid transformed control v per
         lifted state in ``z`` (observed lifted states) and returns the mean squared cyclic
         errors |h^-1(h(u)) - u|^2 and |h(h^-1(v)) - v|^2 and the quadratic out-of-bounds
-        penalty of h(u) and h^-1(v) outside [-1, 1].
+        penalty of h(u) (and, with ``bound_decoder``, of h^-1(v)) outside [-1, 1].
         """
         shape = (z.shape[0], self.n_u)
         # sampled on the CPU (the generator's device), then moved: the same draws on any device
         u = (torch.rand(shape, generator=generator, dtype=z.dtype) * 2 - 1).to(z.device)
         v = (torch.rand(shape, generator=generator, dtype=z.dtype) * 2 - 1).to(z.device)
         hu, hinv_v = self.encode(z, u), self.decode(z, v)
+        bounds = F.relu(hu.abs() - 1).pow(2)  # (B, n_u)
+        if self.bound_decoder:
+            bounds = bounds + F.relu(hinv_v.abs() - 1).pow(2)
         return {
             "cycle_u": (self.decode(z, hu) - u).pow(2).mean(),
             "cycle_v": (self.encode(z, hinv_v) - v).pow(2).mean(),
-            "bounds": (F.relu(hu.abs() - 1).pow(2) + F.relu(hinv_v.abs() - 1).pow(2)).mean(),
+            "bounds": bounds.mean(),
         }

@@ -1,5 +1,9 @@
-"""Simulators. They know nothing about learning."""
+"""Simulators. They know nothing about learning.
+
+``Quadruped`` needs pybullet, which is imported only when a quadruped is simulated.
+"""
 
 from ekm_lite.systems.double_well import DoubleWell
+from ekm_lite.systems.quadruped import Quadruped, Trajectory
 
-__all__ = ["DoubleWell"]
+__all__ = ["DoubleWell", "Quadruped", "Trajectory"]

@@ -1,0 +1,343 @@
+"""The paper's quadruped: PyBullet's Vision 60 with a widened base, 12 actuators, 0.075 s steps.
+
+Spanbauer & Hunter, "Extended Koopman Models", section "Quadrupedal robot": the Vision 60
+model, modified to widen the base so that uniformly random controls never leave it on its
+back; a rotary actuator under velocity control at each hip and knee, one under position
+control for the abduction of each leg; timesteps of 0.075 s simulated more finely.
+
+The URDF comes from ``pybullet_data`` (shipped with the pybullet wheel) and is edited at run
+time: each edit must match the stock file exactly once, and the result is written to the
+cache directory. PyBullet is imported lazily, so ``import ekm_lite`` does not print its banner.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import hashlib
+import io
+import multiprocessing
+import os
+import sys
+import warnings
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from ekm_lite._checks import as_float_array, check_bounds
+from ekm_lite.data import TrajectorySet, atomic_write, cache_dir, cache_key, cached
+
+ABDUCTION_JOINTS = (0, 4, 8, 12)  # position control within the URDF limits (+-0.43 rad)
+HIP_KNEE_JOINTS = (1, 2, 5, 6, 9, 10, 13, 14)  # velocity control
+ACTUATED = tuple(sorted(ABDUCTION_JOINTS + HIP_KNEE_JOINTS))  # the order of the 12 controls
+OBSERVATIONS = (
+    ("com_height",) + ("base_height",) + tuple(f"up_{a}" for a in "xyz")
+    + tuple(f"vel_{a}" for a in "xyz") + tuple(f"omega_{a}" for a in "xyz")
+    + tuple(f"q{j}" for j in ACTUATED) + tuple(f"dq{j}" for j in ACTUATED))
+
+
+@contextlib.contextmanager
+def _silent_stdout():
+    """Silence PyBullet's banner and ``argv[0]=`` (written both by C and through Python)."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+        with contextlib.redirect_stdout(io.StringIO()):  # what it writes through Python
+            yield
+    finally:
+        ctypes.CDLL(None).fflush(None)  # C's stdout buffer, before the descriptor returns
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def _pybullet():
+    """PyBullet and its data path, imported on first use (it prints a banner at import)."""
+    try:
+        with _silent_stdout():
+            import pybullet
+            import pybullet_data
+            from pybullet_utils import bullet_client
+    except ImportError as err:  # pragma: no cover - depends on the environment
+        raise ImportError("the quadruped needs pybullet: pip install 'ekm_lite[sim]'") from err
+    return pybullet, pybullet_data, bullet_client
+
+
+@dataclass
+class Trajectory:
+    """One simulated run: ``n_steps`` controls and the n_steps + 1 states around them.
+
+    Attributes:
+        y: (n_steps + 1, n_y) observations, float32 (names in ``Quadruped.observation_names``).
+        u: (n_steps, 12) controls in [-1, 1], the units the models take.
+        com: (n_steps + 1,) whole-body center-of-mass height in meters.
+        tipped: (n_steps + 1,) True where the body is upside down (its up axis below the
+            horizon).
+    """
+
+    y: np.ndarray
+    u: np.ndarray
+    com: np.ndarray
+    tipped: np.ndarray
+
+
+@dataclass(frozen=True)
+class Quadruped:
+    """Vision 60 in PyBullet (DIRECT mode, a plane, gravity) with a widened base.
+
+    Controls are 12 numbers in [-1, 1], held for one step of ``dt`` seconds: for the abduction
+    joints a position target of ``u * 0.43`` rad (the URDF's limits), for the hips and knees a
+    velocity target of ``u * joint_speed`` rad/s; motors use the URDF's effort limits.
+
+    Attributes:
+        dt: one timestep (the paper: 0.075 s).
+        substeps: physics steps per timestep (PyBullet's own default is 240 Hz, i.e. 18).
+        body_size: the widened body box (visual and collision), meters. The stock collision
+            box is 0.05 x 0.25 x 0.19 m; see the book's quadruped chapter for the tip-over
+            counts that chose 1.5 x 1.5.
+        joint_speed: velocity target of a hip or knee at |u| = 1 (the URDF allows 30 rad/s,
+            which makes the robot jump).
+        burn_in: random-control steps after the reset before a trajectory starts.
+
+    Example:
+        >>> sim = Quadruped()
+        >>> traj = sim.random_trajectory(5, seed=0)
+        >>> traj.y.shape, traj.u.shape, traj.com.shape
+        ((6, 35), (5, 12), (6,))
+    """
+
+    dt: float = 0.075
+    substeps: int = 18
+    body_size: tuple[float, float, float] = (1.5, 1.5, 0.19)
+    joint_speed: float = 10.0
+    burn_in: int = 50
+
+    n_u = 12
+    observation_names = OBSERVATIONS
+
+    @property
+    def n_y(self) -> int:
+        return len(OBSERVATIONS)
+
+    @property
+    def u_max(self) -> float:
+        return 1.0
+
+    def params(self) -> dict:
+        """Everything that shapes a trajectory (cache keys, cards)."""
+        return {"system": "quadruped", **asdict(self), "version": 1}
+
+    # ------------------------------------------------------------------ the robot
+    def urdf(self) -> Path:
+        """The edited Vision 60 URDF (written once to the cache directory)."""
+        _, pybullet_data, _ = _pybullet()
+        stock = (Path(pybullet_data.getDataPath()) / "quadruped" / "vision60.urdf").read_text()
+        text = edit_urdf(stock, self.body_size)
+        digest = hashlib.sha256(text.encode()).hexdigest()[:16]
+        path = cache_dir() / f"vision60-{digest}.urdf"
+        if not path.exists():
+            atomic_write(path, lambda tmp: Path(tmp).write_text(text))
+        return path
+
+    def _connect(self):
+        """A fresh PyBullet client with the plane and the robot: (client, robot, masses)."""
+        pybullet, pybullet_data, bullet_client = _pybullet()
+        with _silent_stdout():
+            client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        client.setAdditionalSearchPath(pybullet_data.getDataPath())
+        client.setGravity(0, 0, -9.81)
+        client.setTimeStep(self.dt / self.substeps)
+        client.loadURDF("plane.urdf")
+        robot = client.loadURDF(str(self.urdf()), [0, 0, 0.45],
+                                flags=pybullet.URDF_USE_INERTIA_FROM_FILE)
+        for j in HIP_KNEE_JOINTS:  # start standing: hips and knees bent
+            client.resetJointState(robot, j, 0.8 if j % 4 == 1 else 1.6)
+        masses = np.array([client.getDynamicsInfo(robot, k)[0]
+                           for k in range(-1, client.getNumJoints(robot))])
+        return client, robot, masses
+
+    def _apply(self, client, robot, u: np.ndarray) -> None:
+        pybullet, _, _ = _pybullet()
+        abd = [ACTUATED.index(j) for j in ABDUCTION_JOINTS]
+        hk = [ACTUATED.index(j) for j in HIP_KNEE_JOINTS]
+        client.setJointMotorControlArray(robot, ABDUCTION_JOINTS, pybullet.POSITION_CONTROL,
+                                         targetPositions=(0.43 * u[abd]).tolist(),
+                                         forces=[375.0] * 4)
+        client.setJointMotorControlArray(robot, HIP_KNEE_JOINTS, pybullet.VELOCITY_CONTROL,
+                                         targetVelocities=(self.joint_speed * u[hk]).tolist(),
+                                         forces=[87.5] * 8)
+
+    def _observe(self, client, robot, masses: np.ndarray) -> tuple[np.ndarray, float, bool]:
+        pos, quat = client.getBasePositionAndOrientation(robot)
+        rot = np.array(client.getMatrixFromQuaternion(quat)).reshape(3, 3)  # body -> world
+        lin, ang = client.getBaseVelocity(robot)
+        links = client.getLinkStates(robot, list(range(client.getNumJoints(robot))))
+        heights = np.array([pos[2]] + [s[0][2] for s in links])  # link COMs (base: origin)
+        com = float(masses @ heights / masses.sum())
+        joints = client.getJointStates(robot, ACTUATED)
+        up = rot[2]  # the world's up axis in body coordinates (roll and pitch, no yaw)
+        y = np.concatenate([[com, pos[2]], up, rot.T @ lin, rot.T @ ang,
+                            [s[0] for s in joints], [s[1] for s in joints]])
+        return y.astype(np.float32), com, bool(rot[2, 2] < 0)
+
+    # ------------------------------------------------------------------ public API
+    def simulate(self, controls, seed: int = 0, burn_in: int | None = None,
+                 frames: int = 0, frame_size: tuple[int, int] = (320, 240)) -> Trajectory:
+        """Run chosen controls (n_steps, 12) in [-1, 1] after a seeded random burn-in.
+
+        Args:
+            controls: (n_steps, 12) controls held for ``dt`` each.
+            seed: seeds the burn-in controls (the state the run starts from).
+            burn_in: random steps before the run (default ``self.burn_in``).
+            frames: if > 0, also render every ``frames``-th state with TinyRenderer; the
+                images are returned in ``Trajectory.frames`` (a list of (H, W, 3) uint8).
+
+        Raises:
+            ValueError: wrong shape, NaN / inf, or a control outside [-1, 1].
+        """
+        u = as_float_array("controls", controls, 2, self.n_u)
+        check_bounds("controls", u, -1.0, 1.0,
+                     context=" (the quadruped's controls are scaled to [-1, 1])")
+        rng = np.random.default_rng(seed)
+        burn = self.burn_in if burn_in is None else burn_in
+        return self._run(rng.uniform(-1, 1, (burn, self.n_u)), u, frames, frame_size)
+
+    def random_trajectory(self, n_steps: int, seed: int = 0) -> Trajectory:
+        """Uniformly random controls in [-1, 1], each held for one 0.075 s step."""
+        rng = np.random.default_rng(seed)
+        burn = rng.uniform(-1, 1, (self.burn_in, self.n_u))
+        return self._run(burn, rng.uniform(-1, 1, (n_steps, self.n_u)))
+
+    def dataset(self, n_steps: int = 500_000, n_chains: int = 50, seed: int = 0,
+                workers: int = 2, cache: bool = True, progress: bool = True) -> TrajectorySet:
+        """The training data: ``n_steps`` steps of uniformly random controls.
+
+        Simulated as ``n_chains`` independent runs of ``n_steps // n_chains`` steps by
+        ``workers`` processes (one PyBullet client each). Every chain is one chunk, written
+        atomically to the cache as it finishes, so an interrupted generation resumes with the
+        chunks it lacks. Chain k draws its controls from the k-th child of
+        ``numpy.random.SeedSequence(seed)`` spawned for this dataset, a stream no
+        ``random_trajectory(n, seed=...)`` call reproduces.
+
+        Returns:
+            A :class:`~ekm_lite.data.TrajectorySet`: ``y`` (C, L+1, n_y) float32, ``u``
+            (C, L, 12) float32, ``head`` (C, L+1, 1) = the COM height in meters.
+        """
+        if n_steps <= 0 or n_chains <= 0 or n_steps % n_chains:
+            raise ValueError(f"n_steps ({n_steps}) must be a positive multiple of n_chains "
+                             f"({n_chains})")
+        if workers < 1:
+            raise ValueError(f"workers must be >= 1, got {workers}")
+        params = {**self.params(), "n_steps": n_steps, "n_chains": n_chains, "seed": seed}
+        length = n_steps // n_chains
+        folder = cache_dir() / f"quadruped-chunks-{cache_key(params)}"
+
+        def make() -> TrajectorySet:
+            seeds = np.random.SeedSequence(seed).spawn(n_chains)
+            paths = [folder / f"chain-{k:04d}.npz" for k in range(n_chains)]
+            todo = [k for k in range(n_chains) if not paths[k].exists()]
+            bar = tqdm(total=n_chains, initial=n_chains - len(todo), disable=not progress,
+                       desc="quadruped data", unit="chain")
+            context = multiprocessing.get_context("spawn")  # fresh interpreters, no torch fork
+            with ProcessPoolExecutor(min(workers, max(1, len(todo))), mp_context=context) as pool:
+                jobs = [pool.submit(_write_chain, self, seeds[k], length, paths[k])
+                        for k in todo]
+                for job in as_completed(jobs):
+                    job.result()
+                    bar.update()
+            bar.close()
+            chains = []  # the chunks stay in the cache folder; the assembled file is cached too
+            for path in paths:
+                with np.load(path) as f:
+                    chains.append((f["y"], f["u"], f["com"], f["tipped"]))
+            y, u, com, tipped = (np.stack(a) for a in zip(*chains, strict=True))
+            if tipped.any():  # the widened base exists to prevent this
+                warnings.warn(f"{int(tipped.sum())} of {tipped.size} states in the quadruped "
+                              "data are upside down", RuntimeWarning, stacklevel=3)
+            return TrajectorySet(y, u, com[..., None].astype(np.float32), ("com_height",),
+                                 params)
+
+        return cached(params, make) if cache else make()
+
+    def _run(self, burn: np.ndarray, u: np.ndarray, frames: int = 0,
+             frame_size: tuple[int, int] = (320, 240)) -> Trajectory:
+        u = u.astype(np.float32)  # the stored controls are exactly the applied ones
+        client, robot, masses = self._connect()
+        try:
+            for k in range(len(burn)):
+                self._apply(client, robot, burn[k])
+                for _ in range(self.substeps):
+                    client.stepSimulation()
+            ys, coms, tips, images = [], [], [], []
+            for k in range(len(u) + 1):
+                y, com, tip = self._observe(client, robot, masses)
+                ys.append(y)
+                coms.append(com)
+                tips.append(tip)
+                if frames and k % frames == 0:
+                    images.append(_render(client, robot, frame_size))
+                if k == len(u):
+                    break
+                self._apply(client, robot, u[k].astype(np.float64))
+                for _ in range(self.substeps):
+                    client.stepSimulation()
+        finally:
+            client.disconnect()
+        traj = Trajectory(np.stack(ys), u, np.array(coms),
+                          np.array(tips))
+        if frames:
+            traj.frames = images
+        return traj
+
+
+def _write_chain(sim: Quadruped, seed: np.random.SeedSequence, length: int, path: Path) -> None:
+    """One chain of the dataset, written atomically (runs in a worker process)."""
+    rng = np.random.default_rng(seed)
+    traj = sim._run(rng.uniform(-1, 1, (sim.burn_in, sim.n_u)),
+                    rng.uniform(-1, 1, (length, sim.n_u)))
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as f:
+            np.savez_compressed(f, y=traj.y, u=traj.u, com=traj.com.astype(np.float32),
+                                tipped=traj.tipped)
+
+    atomic_write(path, write)
+
+
+def edit_urdf(stock: str, body_size: tuple[float, float, float], mass: float = 12.0) -> str:
+    """Widen the Vision 60 body: visual and collision box ``body_size``, inertia of that box.
+
+    Each edit must match the stock file exactly once (a changed pybullet_data fails loudly).
+    """
+    a, b, c = body_size
+    i_xx, i_yy, i_zz = (mass / 12 * (b * b + c * c), mass / 12 * (a * a + c * c),
+                        mass / 12 * (a * a + b * b))
+    edits = [
+        ('<box size="0.88 0.25 0.19"/>', f'<box size="{a} {b} {c}"/>'),  # visual
+        ('<box size="0.05 0.25 0.19"/>', f'<box size="{a} {b} {c}"/>'),  # collision
+        ('<inertia ixx="0.0986" ixy="0" ixz="0" iyy="0.8105" iyz="0" izz="0.8369"/>',
+         f'<inertia ixx="{i_xx:.6g}" ixy="0" ixz="0" iyy="{i_yy:.6g}" iyz="0" '
+         f'izz="{i_zz:.6g}"/>'),
+        ('<mass value="12"/>', f'<mass value="{mass:g}"/>'),
+    ]
+    for old, new in edits:
+        count = stock.count(old)
+        if count != 1:
+            raise RuntimeError(f"expected {old!r} once in vision60.urdf, found it {count} times")
+        stock = stock.replace(old, new)
+    return stock
+
+
+def _render(client, robot, size: tuple[int, int]) -> np.ndarray:
+    """A TinyRenderer image (H, W, 3) uint8 of the robot from a camera following it."""
+    pybullet, _, _ = _pybullet()
+    pos, _ = client.getBasePositionAndOrientation(robot)
+    view = client.computeViewMatrixFromYawPitchRoll(pos, 2.2, 45, -25, 0, 2)
+    proj = client.computeProjectionMatrixFOV(50, size[0] / size[1], 0.05, 20)
+    _, _, rgba, _, _ = client.getCameraImage(size[0], size[1], view, proj,
+                                             renderer=pybullet.ER_TINY_RENDERER)
+    return np.asarray(rgba, dtype=np.uint8).reshape(size[1], size[0], 4)[..., :3]

@@ -1,0 +1,125 @@
+"""The PyBullet quadruped: the URDF edit, determinism, the control modes, the data chunks."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pybullet")
+
+from ekm_lite.systems import Quadruped  # noqa: E402
+from ekm_lite.systems.quadruped import (  # noqa: E402
+    ABDUCTION_JOINTS,
+    ACTUATED,
+    OBSERVATIONS,
+    _pybullet,
+    edit_urdf,
+)
+
+
+def stock_urdf() -> str:
+    _, pybullet_data, _ = _pybullet()
+    return (Path(pybullet_data.getDataPath()) / "quadruped" / "vision60.urdf").read_text()
+
+
+def test_urdf_edit_widens_the_box_and_keeps_mass_with_box_inertia():
+    text = edit_urdf(stock_urdf(), (1.5, 1.5, 0.19))
+    assert text.count('<box size="1.5 1.5 0.19"/>') == 2  # visual and collision
+    assert '<mass value="12"/>' in text
+    i_xx = 12 / 12 * (1.5**2 + 0.19**2)
+    i_zz = 12 / 12 * (1.5**2 + 1.5**2)
+    assert f'ixx="{i_xx:.6g}"' in text and f'izz="{i_zz:.6g}"' in text
+
+
+def test_urdf_edit_fails_loudly_on_an_unexpected_file():
+    with pytest.raises(RuntimeError, match="expected"):
+        edit_urdf(stock_urdf().replace("0.05 0.25 0.19", "0.1 0.25 0.19"), (1.5, 1.5, 0.19))
+
+
+def test_loaded_body_has_the_files_inertia():
+    sim = Quadruped()
+    client, robot, masses = sim._connect()
+    try:
+        mass, _, inertia = client.getDynamicsInfo(robot, -1)[:3]
+    finally:
+        client.disconnect()
+    assert mass == pytest.approx(12.0)
+    assert inertia == pytest.approx((12 / 12 * (1.5**2 + 0.19**2),) * 2 + (4.5,), rel=1e-5)
+    assert masses.sum() == pytest.approx(12 + 4 * (2.75 + 0.625 + 0.2 + 0.15))
+
+
+def test_trajectory_shapes_and_types():
+    traj = Quadruped().random_trajectory(20, seed=3)
+    assert traj.y.shape == (21, len(OBSERVATIONS)) and traj.y.dtype == np.float32
+    assert traj.u.shape == (20, 12) and np.abs(traj.u).max() <= 1
+    assert traj.com.shape == (21,) and traj.tipped.shape == (21,)
+    assert not traj.tipped.any()
+    assert np.allclose(traj.y[:, 0], traj.com, atol=1e-6)  # first observation: the COM height
+    assert 0.05 < traj.com.min() and traj.com.max() < 1.0
+
+
+def test_deterministic_by_seed_and_simulate_replays_random_trajectory():
+    sim = Quadruped()
+    a = sim.random_trajectory(15, seed=7)
+    b = sim.random_trajectory(15, seed=7)
+    c = sim.random_trajectory(15, seed=8)
+    assert np.array_equal(a.y, b.y) and np.array_equal(a.u, b.u)
+    assert not np.allclose(a.y, c.y)
+    replay = sim.simulate(a.u, seed=7)  # same burn-in, same controls: the same run
+    assert np.array_equal(replay.y, a.y)
+
+
+def test_abduction_joints_follow_position_targets_within_their_limits():
+    sim = Quadruped()
+    u = np.zeros((30, 12))
+    u[:, [ACTUATED.index(j) for j in ABDUCTION_JOINTS]] = 1.0  # hold +0.43 rad
+    traj = sim.simulate(u, seed=0)
+    q = traj.y[-1, 11:23]
+    abd = [ACTUATED.index(j) for j in ABDUCTION_JOINTS]
+    assert np.allclose(q[abd], 0.43, atol=0.02)
+
+
+def test_hip_and_knee_joints_follow_velocity_targets():
+    sim = Quadruped()
+    u = np.zeros((4, 12))
+    u[:, ACTUATED.index(1)] = 0.5  # hip of leg 0: 5 rad/s
+    traj = sim.simulate(u, seed=0, burn_in=0)
+    dq = traj.y[1:, 23 + ACTUATED.index(1)]
+    assert np.allclose(dq, 0.5 * sim.joint_speed, rtol=0.1)
+
+
+@pytest.mark.parametrize("bad, match", [
+    (np.zeros((5, 11)), "shape"),
+    (np.full((5, 12), 1.5), r"lie in \[-1, 1\]"),
+    (np.full((5, 12), np.nan), "NaN"),
+])
+def test_simulate_rejects_bad_controls(bad, match):
+    with pytest.raises(ValueError, match=match):
+        Quadruped().simulate(bad)
+
+
+def test_import_does_not_import_pybullet():
+    code = "import sys, ekm_lite, ekm_lite.systems; print('pybullet' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "False"
+
+
+def test_dataset_chunks_resume_to_the_same_data(tmp_path, monkeypatch):
+    monkeypatch.setenv("EKM_LITE_CACHE", str(tmp_path))
+    sim = Quadruped(burn_in=2)
+    first = sim.dataset(n_steps=20, n_chains=2, workers=1, progress=False)
+    assert first.y.shape == (2, 11, len(OBSERVATIONS)) and first.head_names == ("com_height",)
+    assert first.y.dtype == np.float32 and first.u.dtype == np.float32
+    chunks = sorted(tmp_path.glob("quadruped-chunks-*/chain-*.npz"))
+    assert len(chunks) == 2
+    for path in tmp_path.glob("quadruped-*.npz"):  # the assembled file
+        path.unlink()
+    chunks[1].unlink()  # as if interrupted before the second chain was written
+    again = sim.dataset(n_steps=20, n_chains=2, workers=1, progress=False)
+    assert np.array_equal(first.y, again.y) and np.array_equal(first.u, again.u)
+    # the dataset's seeds are not the public API's seeds
+    public = sim.random_trajectory(10, seed=0)
+    assert not np.allclose(public.u, first.u[0])
