@@ -2,6 +2,8 @@
 
     ekm-lite train double-well --model koopman --config small --steps 10000 --export
     ekm-lite evaluate double-well --model extended
+    ekm-lite data quadruped --workers 2
+    ekm-lite train quadruped --model extended --steps 6000 --export
 
 ``train`` writes resumable checkpoints to ``build/checkpoints/`` (interrupt it and run the same
 command again to continue); with ``--export`` it stores float16 weights and a JSON card in
@@ -16,20 +18,40 @@ import platform
 import shlex
 import sys
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from ekm_lite.evaluate import heldout_windows, horizons
+from ekm_lite.data import TrajectorySet, Windows
+from ekm_lite.evaluate import heldout_windows, horizons, quadruped_windows
 from ekm_lite.metrics import horizon_stats
 from ekm_lite.models import make_model
 from ekm_lite.pretrained import PRETRAINED_DIR, as_stored, export, load_pretrained
-from ekm_lite.systems import DoubleWell
+from ekm_lite.systems import DoubleWell, Quadruped
 from ekm_lite.train import TrainConfig, control_map_errors, train
 
-SYSTEMS = ("double-well",)
-EPS = (0.1, 0.2)
+
+@dataclass(frozen=True)
+class System:
+    """What the command line needs to know about a system."""
+
+    name: str  # file prefix of its pretrained models
+    data: Callable[[int, int], TrajectorySet]  # (n_steps, workers) -> the training data
+    windows: Callable[[], Windows]  # the held-out windows of its cards
+    eps: tuple[float, ...]  # horizon tolerances, in the units of the outputs
+    head: tuple[str, ...]  # default supervised head
+
+
+SYSTEMS = {
+    "double-well": System("double_well", lambda n, w: DoubleWell().dataset(n_steps=n, seed=0),
+                          heldout_windows, (0.1, 0.2), ("x", "v")),
+    "quadruped": System("quadruped",
+                        lambda n, w: Quadruped().dataset(n_steps=n, seed=0, workers=w),
+                        quadruped_windows, (0.01, 0.02), ("com_height",)),
+}
 
 
 def _value(text: str):
@@ -43,12 +65,13 @@ def _value(text: str):
     return text
 
 
-def measure(model, data=None) -> dict:
-    """Horizons on the 1,000 held-out windows (per window and statistics), map errors."""
-    windows = heldout_windows()
+def measure(model, system: System, data=None) -> dict:
+    """Horizons on the held-out windows (per window and statistics), map errors."""
+    windows = system.windows()
     out = {"windows": {"n_windows": len(windows), "horizon": windows.head.shape[1],
-                       "max_history": windows.u_hist.shape[1], "data_seed": 1}}
-    for eps in EPS:
+                       "max_history": windows.u_hist.shape[1], "data_seed": 1},
+           "eps": list(system.eps)}
+    for eps in system.eps:
         h = horizons(model, windows, eps)
         out[f"horizons_eps{eps:g}"] = h.tolist()
         out[f"stats_eps{eps:g}"] = horizon_stats(h)
@@ -59,16 +82,17 @@ def measure(model, data=None) -> dict:
 
 def cmd_train(args) -> None:
     overrides = {kv.split("=", 1)[0]: _value(kv.split("=", 1)[1]) for kv in args.set}
-    data = DoubleWell().dataset(n_steps=args.data_steps, seed=0)
+    system = SYSTEMS[args.system]
+    data = system.data(args.data_steps, args.workers)
     torch.manual_seed(args.seed)  # the initialization; train() seeds the sampling
-    model = make_model(args.model, args.config, n_y=1, n_u=1, head=tuple(args.head),
-                       **overrides)
+    model = make_model(args.model, args.config, n_y=data.y.shape[-1], n_u=data.u.shape[-1],
+                       head=tuple(args.head or system.head), **overrides)
     cfg = TrainConfig(steps=args.steps, batch=args.batch, lr=args.lr,
                       rollout_start=args.rollout[0], rollout_end=args.rollout[1],
                       seed=args.seed, device=args.device, threads=args.threads,
                       cycle_weight=args.cycle_weight, bounds_weight=args.cycle_weight,
                       polish_steps=args.polish_steps, polish_weight=args.polish_weight)
-    ckpt = Path(args.checkpoint_dir) / f"double_well_{args.model}.ckpt"
+    ckpt = Path(args.checkpoint_dir) / f"{system.name}_{args.model}.ckpt"
     command = "ekm-lite " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     start = time.perf_counter()
     result = train(model, data, cfg, checkpoint=ckpt, extra={"command": command},
@@ -77,9 +101,9 @@ def cmd_train(args) -> None:
           f"{result.log[-1]}")
     if not args.export:
         return
-    path = PRETRAINED_DIR / f"double_well_{args.model}.pt"
+    path = PRETRAINED_DIR / f"{system.name}_{args.model}.pt"
     info = {
-        "system": "double_well", "command": command, "train_config": cfg.__dict__,
+        "system": system.name, "command": command, "train_config": cfg.__dict__,
         "data": data.params, "seed": args.seed,
         "wall_time_s": round(result.wall_time, 1),
         "wall_time_complete": result.wall_time_complete,
@@ -88,17 +112,23 @@ def cmd_train(args) -> None:
         "torch": torch.__version__, "final_losses": result.log[-1],
     }
     shipped = as_stored(result.model.cpu())
-    info.update(measure(shipped, data))  # horizons of the stored (float16) weights
+    info.update(measure(shipped, system, data))  # horizons of the stored (float16) weights
     export(shipped, path, info)
-    s1, s2 = info["stats_eps0.1"], info["stats_eps0.2"]
-    print(f"exported {path}: median horizon {s1['median']:.0f} (eps 0.1), "
-          f"{s2['median']:.0f} (eps 0.2)")
+    medians = ", ".join(f"{info[f'stats_eps{e:g}']['median']:.0f} (eps {e:g})"
+                        for e in system.eps)
+    print(f"exported {path}: median horizon {medians}")
+
+
+def cmd_data(args) -> None:
+    data = SYSTEMS[args.system].data(args.data_steps, args.workers)
+    print(f"{args.system}: y {data.y.shape}, u {data.u.shape}, head {data.head_names}")
 
 
 def cmd_evaluate(args) -> None:
-    model = load_pretrained("double_well", args.model)
-    result = measure(model)
-    for eps in EPS:
+    system = SYSTEMS[args.system]
+    model = load_pretrained(system.name, args.model)
+    result = measure(model, system)
+    for eps in system.eps:
         s = result[f"stats_eps{eps:g}"]
         print(f"{args.model} eps {eps:g}: median {s['median']:.1f}, mean {s['mean']:.1f}, "
               f"quartiles {s['q25']:.0f}-{s['q75']:.0f} over {s['n']} windows")
@@ -113,7 +143,8 @@ def main(argv: list[str] | None = None) -> None:
     t.add_argument("--config", default="small", choices=("small", "paper"))
     t.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a model config field, e.g. --set n_z=64")
-    t.add_argument("--head", nargs="+", default=["x", "v"])
+    t.add_argument("--head", nargs="+", default=None,
+                   help="supervised head (default: x v for the double well, com_height)")
     t.add_argument("--steps", type=int, default=10_000)
     t.add_argument("--batch", type=int, default=256)
     t.add_argument("--lr", type=float, default=1e-3)
@@ -127,10 +158,16 @@ def main(argv: list[str] | None = None) -> None:
     t.add_argument("--device", default="cpu")
     t.add_argument("--threads", type=int, default=0)
     t.add_argument("--data-steps", type=int, default=500_000)
+    t.add_argument("--workers", type=int, default=2, help="processes that simulate the data")
     t.add_argument("--checkpoint-dir", default="build/checkpoints")
     t.add_argument("--export", action="store_true", help="store weights and card in the package")
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(func=cmd_train)
+    d = sub.add_parser("data", help="generate (or load) a system's training data")
+    d.add_argument("system", choices=SYSTEMS)
+    d.add_argument("--data-steps", type=int, default=500_000)
+    d.add_argument("--workers", type=int, default=2)
+    d.set_defaults(func=cmd_data)
     e = sub.add_parser("evaluate", help="horizons of a shipped model on held-out windows")
     e.add_argument("system", choices=SYSTEMS)
     e.add_argument("--model", required=True, choices=("koopman", "convex", "extended"))

@@ -20,8 +20,8 @@ WINDOWS_PER_CHAIN = 20
 
 
 def heldout_windows(n_windows: int = 1000, horizon: int = 200, max_history: int = 8,
-                    seed: int = EVAL_SEED, system: DoubleWell | None = None) -> Windows:
-    """Non-overlapping held-out double-well windows from trajectories of seed ``seed``.
+                    seed: int = EVAL_SEED, system=None) -> Windows:
+    """Non-overlapping held-out windows from trajectories of seed ``seed``.
 
     Each chain of the held-out data holds ``WINDOWS_PER_CHAIN`` windows of
     ``max_history + horizon`` steps; no observation is shared between two windows.
@@ -31,6 +31,9 @@ def heldout_windows(n_windows: int = 1000, horizon: int = 200, max_history: int 
         horizon: predicted steps per window (the paper's Figure 2 shows 120; we score 200).
         max_history: the longest history any predictor evaluated on them may use.
         seed: data seed; never the training seed 0.
+        system: a simulator with the ``dataset(n_steps, n_chains, seed, progress)`` method
+            (default: the paper's ``DoubleWell``; for the quadruped see
+            :func:`quadruped_windows`).
     """
     if n_windows % WINDOWS_PER_CHAIN:
         raise ValueError(f"n_windows must be a multiple of {WINDOWS_PER_CHAIN}, got {n_windows}")
@@ -68,3 +71,14 @@ def horizon_table(predictors: dict, windows: Windows, eps: Iterable[float] = (0.
         truth = windows.head[..., : prediction.shape[-1]]
         table[name] = {e: horizon_stats(valid_horizon(prediction, truth, e)) for e in eps}
     return table
+
+
+def quadruped_windows(n_windows: int = 400, horizon: int = 120, max_history: int = 8,
+                      seed: int = EVAL_SEED) -> Windows:
+    """Held-out quadruped windows: 120 steps (the paper's Figure 3), 400 by default.
+
+    51,600 simulated steps (about two minutes on two cores, cached after the first call).
+    """
+    from ekm_lite.systems.quadruped import Quadruped
+
+    return heldout_windows(n_windows, horizon, max_history, seed, Quadruped())

@@ -120,6 +120,9 @@ def test_dataset_chunks_resume_to_the_same_data(tmp_path, monkeypatch):
     chunks[1].unlink()  # as if interrupted before the second chain was written
     again = sim.dataset(n_steps=20, n_chains=2, workers=1, progress=False)
     assert np.array_equal(first.y, again.y) and np.array_equal(first.u, again.u)
+    alone = sim.dataset_chain(1, n_steps=20, n_chains=2)
+    assert np.array_equal(alone.y, first.y[1])
+    assert np.array_equal(alone.com.astype(np.float32), first.head[1, :, 0])
     # the dataset's seeds are not the public API's seeds
     public = sim.random_trajectory(10, seed=0)
     assert not np.allclose(public.u, first.u[0])

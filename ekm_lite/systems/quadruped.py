@@ -97,8 +97,8 @@ class Quadruped:
         dt: one timestep (the paper: 0.075 s).
         substeps: physics steps per timestep (PyBullet's own default is 240 Hz, i.e. 18).
         body_size: the widened body box (visual and collision), meters. The stock collision
-            box is 0.05 x 0.25 x 0.19 m; see the book's quadruped chapter for the tip-over
-            counts that chose 1.5 x 1.5.
+            box is 0.05 x 0.25 x 0.19 m; see ``benchmarks/quadruped_data.py`` for the tip-over
+            counts that chose 1.5 x 1.5. None: the stock file (for comparison).
         joint_speed: velocity target of a hip or knee at |u| = 1 (the URDF allows 30 rad/s,
             which makes the robot jump).
         burn_in: random-control steps after the reset before a trajectory starts.
@@ -112,7 +112,7 @@ class Quadruped:
 
     dt: float = 0.075
     substeps: int = 18
-    body_size: tuple[float, float, float] = (1.5, 1.5, 0.19)
+    body_size: tuple[float, float, float] | None = (1.5, 1.5, 0.19)
     joint_speed: float = 10.0
     burn_in: int = 50
 
@@ -136,7 +136,7 @@ class Quadruped:
         """The edited Vision 60 URDF (written once to the cache directory)."""
         _, pybullet_data, _ = _pybullet()
         stock = (Path(pybullet_data.getDataPath()) / "quadruped" / "vision60.urdf").read_text()
-        text = edit_urdf(stock, self.body_size)
+        text = stock if self.body_size is None else edit_urdf(stock, self.body_size)
         digest = hashlib.sha256(text.encode()).hexdigest()[:16]
         path = cache_dir() / f"vision60-{digest}.urdf"
         if not path.exists():
@@ -263,6 +263,18 @@ class Quadruped:
 
         return cached(params, make) if cache else make()
 
+    def dataset_chain(self, index: int, n_steps: int = 500_000, n_chains: int = 50,
+                      seed: int = 0) -> Trajectory:
+        """Chain ``index`` of ``dataset(n_steps, n_chains, seed)``, simulated alone.
+
+        The same numbers as that chain of the dataset, without simulating the others (a
+        regression test recomputes a few held-out windows this way).
+        """
+        if not 0 <= index < n_chains:
+            raise ValueError(f"index must be in [0, {n_chains}), got {index}")
+        return _chain(self, np.random.SeedSequence(seed).spawn(n_chains)[index],
+                      n_steps // n_chains)
+
     def _run(self, burn: np.ndarray, u: np.ndarray, frames: int = 0,
              frame_size: tuple[int, int] = (320, 240)) -> Trajectory:
         u = u.astype(np.float32)  # the stored controls are exactly the applied ones
@@ -294,11 +306,15 @@ class Quadruped:
         return traj
 
 
+def _chain(sim: Quadruped, seed: np.random.SeedSequence, length: int) -> Trajectory:
+    rng = np.random.default_rng(seed)
+    return sim._run(rng.uniform(-1, 1, (sim.burn_in, sim.n_u)),
+                    rng.uniform(-1, 1, (length, sim.n_u)))
+
+
 def _write_chain(sim: Quadruped, seed: np.random.SeedSequence, length: int, path: Path) -> None:
     """One chain of the dataset, written atomically (runs in a worker process)."""
-    rng = np.random.default_rng(seed)
-    traj = sim._run(rng.uniform(-1, 1, (sim.burn_in, sim.n_u)),
-                    rng.uniform(-1, 1, (length, sim.n_u)))
+    traj = _chain(sim, seed, length)
 
     def write(tmp: Path) -> None:
         with open(tmp, "wb") as f:

@@ -1,0 +1,93 @@
+"""Quadruped data: simulation speed, and how often random controls tip the robot over.
+
+    python benchmarks/quadruped_data.py                   # speed + tip-over table (long)
+    python benchmarks/quadruped_data.py --steps 20000     # a quicker tip-over table
+    python benchmarks/quadruped_data.py --steps 20000 --json book/data/quadruped_tipping.json
+
+Prints two markdown tables: steps per second of ``Quadruped.dataset`` with 1 and 2 worker
+processes, and, for the stock body and widened ones, the number of flips (upright -> upside
+down) under uniformly random controls, the share of states upside down, and the COM band.
+With ``--json`` the tip-over table is also stored (atomically) for the book to show.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing
+import os
+import platform
+import shlex
+import sys
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from ekm_lite.data import atomic_write
+from ekm_lite.systems import Quadruped
+
+BODIES = {
+    "stock (collision box 0.05 x 0.25 x 0.19)": None,
+    "widened sideways (0.88 x 1.5 x 0.19)": (0.88, 1.5, 0.19),
+    "1.5 x 1.5 x 0.19 (shipped)": (1.5, 1.5, 0.19),
+}
+
+
+def tip_run(body, substeps: int, n_steps: int, seed: int) -> tuple[int, int, np.ndarray]:
+    traj = Quadruped(body_size=body, substeps=substeps).random_trajectory(n_steps, seed=seed)
+    flips = int(np.sum(~traj.tipped[:-1] & traj.tipped[1:]))
+    return flips, int(traj.tipped.sum()), traj.com
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=100_000, help="steps per body")
+    parser.add_argument("--speed-steps", type=int, default=4_000)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--substeps", type=int, nargs="+", default=[18])
+    parser.add_argument("--skip-speed", action="store_true")
+    parser.add_argument("--json", type=Path, help="also store the tip-over table here")
+    args = parser.parse_args()
+
+    print("| workers | steps | seconds | steps / s |\n|---|---|---|---|")
+    for workers in [] if args.skip_speed else sorted({1, args.workers}):
+        with tempfile.TemporaryDirectory() as tmp:
+            os.environ["EKM_LITE_CACHE"] = tmp  # a cold cache: every chain is simulated
+            start = time.perf_counter()
+            Quadruped().dataset(n_steps=args.speed_steps, n_chains=2 * args.workers,
+                                workers=workers, cache=False, progress=False)
+            seconds = time.perf_counter() - start
+        print(f"| {workers} | {args.speed_steps:,} | {seconds:.1f} | "
+              f"{args.speed_steps / seconds:.0f} |")
+
+    chunks = 10  # independent random runs per body, spread over the workers
+    context = multiprocessing.get_context("spawn")
+    lines = ["| body | substeps | steps | flips | upside down | COM 5-95% (m) | COM max (m) |",
+             "|---|---|---|---|---|---|---|"]
+    print("\n" + "\n".join(lines))
+    with ProcessPoolExecutor(args.workers, mp_context=context) as pool:
+        for name, body in BODIES.items():
+            for substeps in args.substeps:
+                jobs = [pool.submit(tip_run, body, substeps, args.steps // chunks, 1000 + k)
+                        for k in range(chunks)]
+                results = [j.result() for j in jobs]
+                flips = sum(r[0] for r in results)
+                down = sum(r[1] for r in results) / sum(len(r[2]) for r in results)
+                com = np.concatenate([r[2] for r in results])
+                lo, hi = np.percentile(com, [5, 95])
+                lines.append(f"| {name} | {substeps} | {args.steps:,} | {flips} | "
+                             f"{100 * down:.1f}% | {lo:.2f}-{hi:.2f} | {com.max():.2f} |")
+                print(lines[-1], flush=True)
+    if args.json:
+        record = {"table": "\n".join(lines),
+                  "command": "python " + " ".join(shlex.quote(a) for a in sys.argv),
+                  "hardware": f"{platform.machine()}, {os.cpu_count()} cores, "
+                              f"{args.workers} worker processes"}
+        atomic_write(args.json, lambda tmp: tmp.write_text(json.dumps(record, indent=1)))
+
+
+if __name__ == "__main__":
+    main()
