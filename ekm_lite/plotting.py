@@ -25,7 +25,7 @@ def _color(name: str, index: int) -> str:
 
 def plot_prediction(ax_y, ax_u, truth, predictions: Mapping[str, np.ndarray], u_future,
                     y_past=None, ylabel: str = "particle position", ulabel: str = "control force",
-                    eps: float | None = None):
+                    eps: float | None = None, min_span: float = 1.0):
     """The paper's Figure 2 layout: outputs over time for the truth and each model, force below.
 
     Args:
@@ -36,6 +36,8 @@ def plot_prediction(ax_y, ax_u, truth, predictions: Mapping[str, np.ndarray], u_
         u_future: (n,) or (n, n_u) controls applied at steps 0..n-1.
         y_past: optional (T+1,) observed history, drawn at steps -T..0.
         eps: optional tolerance band drawn around the truth.
+        min_span: the y-range shows at least this span around the truth (1 for the double
+            well's positions; about 0.2 for a COM height in meters).
     """
     truth = np.asarray(truth, dtype=float).reshape(-1)
     steps = np.arange(1, truth.size + 1)
@@ -52,7 +54,7 @@ def plot_prediction(ax_y, ax_u, truth, predictions: Mapping[str, np.ndarray], u_
         shown = np.where(np.abs(pred) < 1e3, pred, np.nan)  # hide blown-up predictions
         ax_y.plot(steps, shown, color=_color(name, i), lw=1.5, label=name)
     lo, hi = np.min(truth), np.max(truth)
-    pad = 0.5 * max(hi - lo, 1.0)
+    pad = 0.5 * max(hi - lo, min_span)
     ax_y.set_ylim(lo - pad, hi + pad)
     ax_y.set_ylabel(ylabel)
     ax_y.legend(loc="upper left", fontsize="small", ncol=2)

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 import torch
 
-from ekm_lite.evaluate import heldout_windows, horizons
+from ekm_lite.data import TrajectorySet, make_windows
+from ekm_lite.evaluate import WINDOWS_PER_CHAIN, heldout_windows, horizons
 from ekm_lite.models import make_model
 from ekm_lite.pretrained import (
     PRETRAINED_DIR,
@@ -17,7 +18,31 @@ from ekm_lite.pretrained import (
 )
 
 SHIPPED = available()
-SUBSET = slice(0, 100)  # recomputed exactly: the first 100 of the card's 1,000 windows
+SUBSET = slice(0, 100)  # double well: the first 100 of the card's 1,000 windows, exactly
+
+
+def card_eps(info: dict) -> list[float]:
+    return info.get("eps", [0.1, 0.2])  # the first double-well cards predate the key
+
+
+def card_windows(system: str, info: dict):
+    """The card's windows to recompute, and which of the card's windows they are."""
+    w = info["windows"]
+    if system == "double_well":
+        windows = heldout_windows(n_windows=w["n_windows"], horizon=w["horizon"],
+                                  max_history=w["max_history"], seed=w["data_seed"])
+        return windows.subset(SUBSET), SUBSET
+    # the quadruped: only the first held-out chain is simulated again (its 20 windows)
+    from ekm_lite.systems import Quadruped
+
+    n_chains = w["n_windows"] // WINDOWS_PER_CHAIN
+    length = WINDOWS_PER_CHAIN * (w["max_history"] + w["horizon"] + 1)
+    traj = Quadruped().dataset_chain(0, n_steps=n_chains * length, n_chains=n_chains,
+                                     seed=w["data_seed"])
+    chain = TrajectorySet(traj.y[None], traj.u[None],
+                          traj.com[None, :, None].astype(np.float32), ("com_height",))
+    return (make_windows(chain, history=w["max_history"], horizon=w["horizon"]),
+            slice(0, WINDOWS_PER_CHAIN))
 
 
 def test_unknown_names_list_what_exists():
@@ -27,19 +52,23 @@ def test_unknown_names_list_what_exists():
         load_pretrained("pendulum", "koopman")
 
 
-def test_double_well_models_ship_within_the_size_budget():
-    files = list(PRETRAINED_DIR.glob("double_well_*.pt"))
+@pytest.mark.parametrize("system", ["double_well", "quadruped"])
+def test_models_of_each_system_ship_within_the_size_budget(system):
+    files = list(PRETRAINED_DIR.glob(f"{system}_*.pt"))
     assert sum(f.stat().st_size for f in files) < 25 * 2**20
 
 
 @pytest.mark.parametrize("system, kind", SHIPPED)
 def test_card_says_how_the_model_was_made(system, kind):
     info = card(system, kind)
+    eps = card_eps(info)
     for key in ("command", "seed", "data", "train_config", "model_config", "wall_time_s",
-                "hardware", "stats_eps0.1", "stats_eps0.2", "horizons_eps0.1"):
+                "hardware", *(f"stats_eps{e:g}" for e in eps),
+                *(f"horizons_eps{e:g}" for e in eps)):
         assert key in info, key
     assert info["command"].startswith("ekm-lite train")
-    assert len(info["horizons_eps0.1"]) == info["windows"]["n_windows"] == 1000
+    for e in eps:
+        assert len(info[f"horizons_eps{e:g}"]) == info["windows"]["n_windows"] >= 400
     if kind == "extended":
         assert "control_map" in info
 
@@ -49,12 +78,9 @@ def test_horizons_match_the_card(system, kind):
     info = card(system, kind)
     model = load_pretrained(system, kind)
     assert not model.training and next(model.parameters()).device.type == "cpu"
-    w = info["windows"]
-    windows = heldout_windows(n_windows=w["n_windows"], horizon=w["horizon"],
-                              max_history=w["max_history"], seed=w["data_seed"])
-    subset = windows.subset(SUBSET)
-    for eps in (0.1, 0.2):
-        expected = np.asarray(info[f"horizons_eps{eps:g}"])[SUBSET]
+    subset, which = card_windows(system, info)
+    for eps in card_eps(info):
+        expected = np.asarray(info[f"horizons_eps{eps:g}"])[which]
         np.testing.assert_array_equal(horizons(model, subset, eps), expected)
 
 

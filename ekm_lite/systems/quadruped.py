@@ -41,7 +41,11 @@ OBSERVATIONS = (
 
 @contextlib.contextmanager
 def _silent_stdout():
-    """Silence PyBullet's banner and ``argv[0]=`` (written both by C and through Python)."""
+    """Silence what PyBullet prints while it loads and connects (``argv[0]=`` and the like).
+
+    Its "pybullet build time" banner sits in a buffer of its own and still appears when the
+    process exits; only simulating a quadruped triggers it, never ``import ekm_lite``.
+    """
     sys.stdout.flush()
     saved = os.dup(1)
     try:
