@@ -126,3 +126,15 @@ def test_dataset_chunks_resume_to_the_same_data(tmp_path, monkeypatch):
     # the dataset's seeds are not the public API's seeds
     public = sim.random_trajectory(10, seed=0)
     assert not np.allclose(public.u, first.u[0])
+
+
+def test_upright_chains_drops_whole_runs_that_tipped():
+    from ekm_lite.data import TrajectorySet
+    from ekm_lite.systems.quadruped import upright_chains
+
+    y = np.zeros((3, 5, len(OBSERVATIONS)), dtype=np.float32)
+    y[..., OBSERVATIONS.index("up_z")] = 1.0
+    y[1, 3, OBSERVATIONS.index("up_z")] = -0.5  # chain 1 tips over once
+    data = TrajectorySet(y, np.zeros((3, 4, 12), np.float32), y[..., :1], ("com_height",))
+    kept = upright_chains(data)
+    assert kept.y.shape[0] == 2 and kept.params["dropped_chains"] == [1]

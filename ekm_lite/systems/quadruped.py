@@ -310,6 +310,20 @@ class Quadruped:
         return traj
 
 
+def upright_chains(data: TrajectorySet) -> TrajectorySet:
+    """The chains of a quadruped dataset in which the body never turns past vertical.
+
+    A run that tips the widened body onto its edge or its back (its up axis at or below the
+    horizon, observation ``up_z`` <= 0) is left out whole, so that every training window is of
+    a robot on its feet or its belly. The dropped chains are listed in ``params``.
+    """
+    up_z = data.y[..., OBSERVATIONS.index("up_z")]  # (C, L+1)
+    keep = (up_z > 0).all(axis=1)
+    dropped = [int(k) for k in np.flatnonzero(~keep)]
+    params = {**data.params, "dropped_chains": dropped}
+    return TrajectorySet(data.y[keep], data.u[keep], data.head[keep], data.head_names, params)
+
+
 def _chain(sim: Quadruped, seed: np.random.SeedSequence, length: int) -> Trajectory:
     rng = np.random.default_rng(seed)
     return sim._run(rng.uniform(-1, 1, (sim.burn_in, sim.n_u)),
