@@ -10,6 +10,9 @@ parts:
       - file: 03_convex_koopman
       - file: 04_extended_koopman
       - file: 05_double_well_results
+  - caption: The quadruped
+    chapters:
+      - file: 06_quadruped
   - caption: Back matter
     chapters:
       - file: bibliography

@@ -1,0 +1,75 @@
+"""Valid horizons of the COM-height predictions on held-out quadruped windows.
+
+    python benchmarks/quadruped_horizon.py
+
+Prints a markdown table (median / mean / quartiles at 1, 2 and 5 cm, over 400 non-overlapping
+held-out windows of 120 steps from data seed 1; training data is seed 0): hold the last height,
+EDMDc (DMDc on delay embeddings), and the three shipped neural models, then the training time
+of each shipped model. Needs the 500,000-step training data (``ekm-lite data quadruped``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import time
+
+import torch
+
+from ekm_lite.baselines import EDMDc, HoldLast, Identity, TimeDelay
+from ekm_lite.evaluate import horizon_table, quadruped_windows
+from ekm_lite.metrics import format_table
+from ekm_lite.pretrained import available, card, load_pretrained
+from ekm_lite.systems import Quadruped
+from ekm_lite.systems.quadruped import upright_chains
+
+NEURAL = {"koopman": "traditional Koopman (deep lifting, linear dynamics)",
+          "convex": "Convex Koopman (ICNN dynamics)",
+          "extended": "Extended Koopman (ICNN + control map)"}
+EPS = (0.01, 0.02, 0.05)  # the cards keep 1 and 2 cm; 5 cm shows the coarser picture
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--windows", type=int, default=400)
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+
+    torch.set_num_threads(2)
+    windows = quadruped_windows(n_windows=args.windows)
+    data = upright_chains(Quadruped().dataset(workers=args.workers))  # as the models saw it
+    predictors = {"hold the last COM height": HoldLast(0, "com_height")}
+    fit_times = {}
+    for T in (1, 2):
+        name = f"EDMDc, DMDc on {T} delays + past controls"
+        start = time.perf_counter()
+        predictors[name] = EDMDc(Identity(), TimeDelay(T)).fit(data)
+        fit_times[name] = time.perf_counter() - start
+    shipped = [kind for system, kind in available() if system == "quadruped"]
+    for kind in shipped:
+        predictors[NEURAL[kind]] = load_pretrained("quadruped", kind)
+
+    start = time.perf_counter()
+    table = horizon_table(predictors, windows, EPS)
+    elapsed = time.perf_counter() - start
+    print(f"# quadruped COM-height valid horizon (eps in meters), {len(windows)} held-out "
+          f"windows of {windows.head.shape[1]} steps (seed 1)\n")
+    print(format_table(table))
+    print("\n| fitted predictor | fit time (s) |\n|---|---|")
+    for name, seconds in fit_times.items():
+        print(f"| {name} | {seconds:.1f} |")
+    if shipped:
+        print("\n| shipped model | Adam steps | rollout curriculum | training wall time | "
+              "hardware |\n|---|---|---|---|---|")
+        for kind in shipped:
+            info = card("quadruped", kind)
+            t = info["train_config"]
+            print(f"| {NEURAL[kind]} | {t['steps']:,} | {t['rollout_start']} -> "
+                  f"{t['rollout_end']} | {info['wall_time_s'] / 60:.0f} min | "
+                  f"{info['hardware']} |")
+    print(f"\nprediction of all rows: {elapsed:.0f} s; {platform.processor() or platform.machine()}"
+          f", torch {torch.__version__}, {torch.get_num_threads()} threads")
+
+
+if __name__ == "__main__":
+    main()
