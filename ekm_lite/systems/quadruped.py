@@ -81,12 +81,15 @@ class Trajectory:
         com: (n_steps + 1,) whole-body center-of-mass height in meters.
         tipped: (n_steps + 1,) True where the body is upside down (its up axis below the
             horizon).
+        frames: rendered images (H, W, 3) uint8 when ``simulate(..., frames=k)`` asked for
+            them, else None.
     """
 
     y: np.ndarray
     u: np.ndarray
     com: np.ndarray
     tipped: np.ndarray
+    frames: list[np.ndarray] | None = None
 
 
 @dataclass(frozen=True)
@@ -198,7 +201,7 @@ class Quadruped:
             seed: seeds the burn-in controls (the state the run starts from).
             burn_in: random steps before the run (default ``self.burn_in``).
             frames: if > 0, also render every ``frames``-th state with TinyRenderer; the
-                images are returned in ``Trajectory.frames`` (a list of (H, W, 3) uint8).
+                images are returned in ``Trajectory.frames``.
 
         Raises:
             ValueError: wrong shape, NaN / inf, or a control outside [-1, 1].
@@ -303,11 +306,8 @@ class Quadruped:
                     client.stepSimulation()
         finally:
             client.disconnect()
-        traj = Trajectory(np.stack(ys), u, np.array(coms),
-                          np.array(tips))
-        if frames:
-            traj.frames = images
-        return traj
+        return Trajectory(np.stack(ys), u, np.array(coms), np.array(tips),
+                          images if frames else None)
 
 
 def upright_chains(data: TrajectorySet) -> TrajectorySet:
