@@ -28,11 +28,7 @@ from ekm_lite.baselines import (
 )
 from ekm_lite.evaluate import heldout_windows, horizon_table
 from ekm_lite.metrics import format_table
-from ekm_lite.pretrained import available, card, load_pretrained
-
-NEURAL = {"koopman": "traditional Koopman (deep lifting, linear dynamics)",
-          "convex": "Convex Koopman (ICNN dynamics)",
-          "extended": "Extended Koopman (ICNN + control map)"}
+from ekm_lite.pretrained import LABELS, load_pretrained, shipped, training_table
 
 
 def edmd_variants() -> dict[str, EDMDc]:
@@ -70,9 +66,9 @@ def main() -> None:
         predictors[name] = model
     for name in fit_times:  # relifted: the same fit as a nonlinear predictor, not Koopman
         predictors[name + ", relifted (NARX, not Koopman)"] = predictors[name].with_relift()
-    shipped = [kind for system, kind in available() if system == "double_well"]
-    for kind in shipped:
-        predictors[NEURAL[kind]] = load_pretrained("double_well", kind)
+    kinds = shipped("double_well")
+    for kind in kinds:
+        predictors[LABELS[kind]] = load_pretrained("double_well", kind)
 
     start = time.perf_counter()
     table = horizon_table(predictors, windows)
@@ -83,15 +79,8 @@ def main() -> None:
     print("\n| fitted predictor | fit time (s) |\n|---|---|")
     for name, seconds in fit_times.items():
         print(f"| {name} | {seconds:.1f} |")
-    if shipped:
-        print("\n| shipped model | Adam steps | rollout curriculum | training wall time | "
-              "hardware |\n|---|---|---|---|---|")
-        for kind in shipped:
-            info = card("double_well", kind)
-            t = info["train_config"]
-            print(f"| {NEURAL[kind]} | {t['steps']:,} | {t['rollout_start']} -> "
-                  f"{t['rollout_end']} | {info['wall_time_s'] / 60:.0f} min | "
-                  f"{info['hardware']} |")
+    if kinds:
+        print("\n" + training_table("double_well"))
         print("| the paper's Extended Koopman model | to convergence | 10 -> 25 | 2 h | "
               "one RTX 2080 Ti GPU |")
     print(f"\nprediction of all rows: {elapsed:.0f} s; {platform.processor() or platform.machine()}"

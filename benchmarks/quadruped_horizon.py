@@ -17,15 +17,11 @@ import time
 import torch
 
 from ekm_lite.baselines import EDMDc, HoldLast, Identity, TimeDelay
+from ekm_lite.cli import SYSTEMS
 from ekm_lite.evaluate import horizon_table, quadruped_windows
 from ekm_lite.metrics import format_table
-from ekm_lite.pretrained import available, card, load_pretrained
-from ekm_lite.systems import Quadruped
-from ekm_lite.systems.quadruped import upright_chains
+from ekm_lite.pretrained import LABELS, load_pretrained, shipped, training_table
 
-NEURAL = {"koopman": "traditional Koopman (deep lifting, linear dynamics)",
-          "convex": "Convex Koopman (ICNN dynamics)",
-          "extended": "Extended Koopman (ICNN + control map)"}
 EPS = (0.01, 0.02, 0.05)  # the cards keep 1 and 2 cm; 5 cm shows the coarser picture
 
 
@@ -37,7 +33,7 @@ def main() -> None:
 
     torch.set_num_threads(2)
     windows = quadruped_windows(n_windows=args.windows)
-    data = upright_chains(Quadruped().dataset(workers=args.workers))  # as the models saw it
+    data = SYSTEMS["quadruped"].data(500_000, args.workers)  # the models' training data
     predictors = {"hold the last COM height": HoldLast(0, "com_height")}
     fit_times = {}
     for T in (1, 2):
@@ -45,9 +41,9 @@ def main() -> None:
         start = time.perf_counter()
         predictors[name] = EDMDc(Identity(), TimeDelay(T)).fit(data)
         fit_times[name] = time.perf_counter() - start
-    shipped = [kind for system, kind in available() if system == "quadruped"]
-    for kind in shipped:
-        predictors[NEURAL[kind]] = load_pretrained("quadruped", kind)
+    kinds = shipped("quadruped")
+    for kind in kinds:
+        predictors[LABELS[kind]] = load_pretrained("quadruped", kind)
 
     start = time.perf_counter()
     table = horizon_table(predictors, windows, EPS)
@@ -58,15 +54,8 @@ def main() -> None:
     print("\n| fitted predictor | fit time (s) |\n|---|---|")
     for name, seconds in fit_times.items():
         print(f"| {name} | {seconds:.1f} |")
-    if shipped:
-        print("\n| shipped model | Adam steps | rollout curriculum | training wall time | "
-              "hardware |\n|---|---|---|---|---|")
-        for kind in shipped:
-            info = card("quadruped", kind)
-            t = info["train_config"]
-            print(f"| {NEURAL[kind]} | {t['steps']:,} | {t['rollout_start']} -> "
-                  f"{t['rollout_end']} | {info['wall_time_s'] / 60:.0f} min | "
-                  f"{info['hardware']} |")
+    if kinds:
+        print("\n" + training_table("quadruped"))
     print(f"\nprediction of all rows: {elapsed:.0f} s; {platform.processor() or platform.machine()}"
           f", torch {torch.__version__}, {torch.get_num_threads()} threads")
 

@@ -18,6 +18,9 @@ from ekm_lite.data import atomic_write
 from ekm_lite.models import MODELS, LiftedModel, make_model
 
 PRETRAINED_DIR = Path(__file__).parent / "pretrained"
+LABELS = {"koopman": "traditional Koopman (deep lifting, linear dynamics)",
+          "convex": "Convex Koopman (ICNN dynamics)",
+          "extended": "Extended Koopman (ICNN + control map)"}
 
 
 def available() -> list[tuple[str, str]]:
@@ -32,6 +35,25 @@ def card(system: str, kind: str) -> dict:
         names = ", ".join(f"{s}/{k}" for s, k in available()) or "none"
         raise ValueError(f"no pretrained model {system!r}/{kind!r}; available: {names}")
     return json.loads(path.read_text())
+
+
+def shipped(system: str) -> list[str]:
+    """The kinds shipped for ``system``, in the order of :data:`LABELS`."""
+    kinds = {k for s, k in available() if s == system}
+    return [kind for kind in LABELS if kind in kinds]
+
+
+def training_table(system: str) -> str:
+    """A markdown table of how each shipped model of ``system`` was trained (from its card)."""
+    lines = ["| shipped model | Adam steps | rollout curriculum | training wall time | hardware |",
+             "|---|---|---|---|---|"]
+    for kind in shipped(system):
+        info = card(system, kind)
+        t = info["train_config"]
+        lines.append(f"| {LABELS[kind]} | {t['steps']:,} | {t['rollout_start']} -> "
+                     f"{t['rollout_end']} | {info['wall_time_s'] / 60:.0f} min | "
+                     f"{info['hardware']} |")
+    return "\n".join(lines)
 
 
 def load_pretrained(system: str, kind: str) -> LiftedModel:

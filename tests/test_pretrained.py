@@ -95,3 +95,13 @@ def test_as_stored_is_what_loading_the_export_gives(tmp_path):
     for key, value in loaded.state_dict().items():
         torch.testing.assert_close(stored.state_dict()[key], value, rtol=0, atol=0)
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_training_table_has_a_row_per_shipped_model():
+    from ekm_lite.pretrained import shipped, training_table
+
+    for system in {s for s, _ in SHIPPED}:
+        lines = training_table(system).splitlines()
+        assert len(lines) == 2 + len(shipped(system))
+        for kind, line in zip(shipped(system), lines[2:], strict=True):
+            assert f"{card(system, kind)['train_config']['steps']:,}" in line

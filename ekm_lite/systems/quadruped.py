@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import functools
 import hashlib
 import io
 import multiprocessing
@@ -33,6 +34,8 @@ from ekm_lite.data import TrajectorySet, atomic_write, cache_dir, cache_key, cac
 ABDUCTION_JOINTS = (0, 4, 8, 12)  # position control within the URDF limits (+-0.43 rad)
 HIP_KNEE_JOINTS = (1, 2, 5, 6, 9, 10, 13, 14)  # velocity control
 ACTUATED = tuple(sorted(ABDUCTION_JOINTS + HIP_KNEE_JOINTS))  # the order of the 12 controls
+_ABD = [ACTUATED.index(j) for j in ABDUCTION_JOINTS]  # their columns in a control vector
+_HIP_KNEE = [ACTUATED.index(j) for j in HIP_KNEE_JOINTS]
 OBSERVATIONS = (
     ("com_height",) + ("base_height",) + tuple(f"up_{a}" for a in "xyz")
     + tuple(f"vel_{a}" for a in "xyz") + tuple(f"omega_{a}" for a in "xyz")
@@ -59,8 +62,9 @@ def _silent_stdout():
         os.close(saved)
 
 
+@functools.cache
 def _pybullet():
-    """PyBullet and its data path, imported on first use (it prints a banner at import)."""
+    """PyBullet and its data path, imported once, on first use (it prints a banner)."""
     try:
         with _silent_stdout():
             import pybullet
@@ -167,22 +171,22 @@ class Quadruped:
                            for k in range(-1, client.getNumJoints(robot))])
         return client, robot, masses
 
-    def _apply(self, client, robot, u: np.ndarray) -> None:
+    def _step(self, client, robot, u: np.ndarray) -> None:
+        """Set the 12 motor targets from one control and simulate one step of ``dt``."""
         pybullet, _, _ = _pybullet()
-        abd = [ACTUATED.index(j) for j in ABDUCTION_JOINTS]
-        hk = [ACTUATED.index(j) for j in HIP_KNEE_JOINTS]
+        angles, speeds = 0.43 * u[_ABD], self.joint_speed * u[_HIP_KNEE]
         client.setJointMotorControlArray(robot, ABDUCTION_JOINTS, pybullet.POSITION_CONTROL,
-                                         targetPositions=(0.43 * u[abd]).tolist(),
-                                         forces=[375.0] * 4)
+                                         targetPositions=angles.tolist(), forces=[375.0] * 4)
         client.setJointMotorControlArray(robot, HIP_KNEE_JOINTS, pybullet.VELOCITY_CONTROL,
-                                         targetVelocities=(self.joint_speed * u[hk]).tolist(),
-                                         forces=[87.5] * 8)
+                                         targetVelocities=speeds.tolist(), forces=[87.5] * 8)
+        for _ in range(self.substeps):
+            client.stepSimulation()
 
     def _observe(self, client, robot, masses: np.ndarray) -> tuple[np.ndarray, float, bool]:
         pos, quat = client.getBasePositionAndOrientation(robot)
         rot = np.array(client.getMatrixFromQuaternion(quat)).reshape(3, 3)  # body -> world
         lin, ang = client.getBaseVelocity(robot)
-        links = client.getLinkStates(robot, list(range(client.getNumJoints(robot))))
+        links = client.getLinkStates(robot, list(range(len(masses) - 1)))  # masses: base+links
         heights = np.array([pos[2]] + [s[0][2] for s in links])  # link COMs (base: origin)
         com = float(masses @ heights / masses.sum())
         joints = client.getJointStates(robot, ACTUATED)
@@ -287,10 +291,8 @@ class Quadruped:
         u = u.astype(np.float32)  # the stored controls are exactly the applied ones
         client, robot, masses = self._connect()
         try:
-            for k in range(len(burn)):
-                self._apply(client, robot, burn[k])
-                for _ in range(self.substeps):
-                    client.stepSimulation()
+            for control in burn:
+                self._step(client, robot, control)
             ys, coms, tips, images = [], [], [], []
             for k in range(len(u) + 1):
                 y, com, tip = self._observe(client, robot, masses)
@@ -301,9 +303,7 @@ class Quadruped:
                     images.append(_render(client, robot, frame_size))
                 if k == len(u):
                     break
-                self._apply(client, robot, u[k].astype(np.float64))
-                for _ in range(self.substeps):
-                    client.stepSimulation()
+                self._step(client, robot, u[k].astype(np.float64))
         finally:
             client.disconnect()
         return Trajectory(np.stack(ys), u, np.array(coms), np.array(tips),
