@@ -50,6 +50,8 @@ def main() -> None:
     parser.add_argument("--substeps", type=int, nargs="+", default=[18])
     parser.add_argument("--skip-speed", action="store_true")
     parser.add_argument("--json", type=Path, help="also store the tip-over table here")
+    parser.add_argument("--bodies", nargs="+", metavar="AxBxC",
+                        help="body boxes to test instead of the default ones ('stock' for none)")
     args = parser.parse_args()
 
     print("| workers | steps | seconds | steps / s |\n|---|---|---|---|")
@@ -63,13 +65,15 @@ def main() -> None:
         print(f"| {workers} | {args.speed_steps:,} | {seconds:.1f} | "
               f"{args.speed_steps / seconds:.0f} |")
 
+    bodies = BODIES if not args.bodies else {
+        b: None if b == "stock" else tuple(float(x) for x in b.split("x")) for b in args.bodies}
     chunks = 10  # independent random runs per body, spread over the workers
     context = multiprocessing.get_context("spawn")
     lines = ["| body | substeps | steps | flips | upside down | COM 5-95% (m) | COM max (m) |",
              "|---|---|---|---|---|---|---|"]
     print("\n" + "\n".join(lines))
     with ProcessPoolExecutor(args.workers, mp_context=context) as pool:
-        for name, body in BODIES.items():
+        for name, body in bodies.items():
             for substeps in args.substeps:
                 jobs = [pool.submit(tip_run, body, substeps, args.steps // chunks, 1000 + k)
                         for k in range(chunks)]

@@ -31,6 +31,7 @@ from ekm_lite.metrics import horizon_stats
 from ekm_lite.models import make_model
 from ekm_lite.pretrained import PRETRAINED_DIR, as_stored, export, load_pretrained
 from ekm_lite.systems import DoubleWell, Quadruped
+from ekm_lite.systems.double_well import control_dataset
 from ekm_lite.systems.quadruped import upright_chains
 from ekm_lite.train import TrainConfig, control_map_errors, train
 
@@ -49,6 +50,9 @@ class System:
 SYSTEMS = {
     "double-well": System("double_well", lambda n, w: DoubleWell().dataset(n_steps=n, seed=0),
                           heldout_windows, (0.1, 0.2), ("x", "v")),
+    "double-well-control": System("double_well_control",
+                                  lambda n, w: control_dataset(n_steps=n, seed=0),
+                                  heldout_windows, (0.1, 0.2), ("x", "v")),
     "quadruped": System("quadruped",
                         lambda n, w: upright_chains(
                             Quadruped().dataset(n_steps=n, seed=0, workers=w)),

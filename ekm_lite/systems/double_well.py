@@ -252,6 +252,91 @@ class DoubleWell:
         return cached(params, make) if cache else make()
 
 
+@dataclass(frozen=True)
+class RestStarts:
+    """Low-amplitude forcing from rest: the states a controller of the double well visits.
+
+    The paper's data (|u| <= 5 after a burn-in) almost never holds still: its median speed is
+    about 1.4. Every chain here starts at rest at a uniformly random position in
+    [-x_range, x_range], without burn-in, under forces uniform in [-u_max, u_max]. Mixed into
+    the paper's data (:func:`control_dataset`), it trains models for MPC; its held-out windows
+    (``evaluate.heldout_windows(system=RestStarts())``) score predictions from rest.
+
+    Attributes:
+        well: the system.
+        u_max: force amplitude.
+        x_range: start positions are uniform in [-x_range, x_range].
+    """
+
+    well: DoubleWell = DoubleWell()
+    u_max: float = 1.0
+    x_range: float = 1.5
+
+    def dataset(self, n_steps: int, n_chains: int, seed: int, cache: bool = True,
+                progress: bool = False) -> TrajectorySet:
+        """``n_chains`` chains of ``n_steps // n_chains`` steps from rest (see the class)."""
+        if n_steps <= 0 or n_chains <= 0 or n_steps % n_chains:
+            raise ValueError(
+                f"n_steps ({n_steps}) must be a positive multiple of n_chains ({n_chains})"
+            )
+        params = dict(system="double_well_rest", **asdict(self.well), u_max_rest=self.u_max,
+                      x_range=self.x_range, n_steps=n_steps, n_chains=n_chains, seed=seed,
+                      version=_DATA_VERSION)
+
+        def make() -> TrajectorySet:
+            rng = np.random.default_rng(seed)
+            length = n_steps // n_chains
+            state0 = np.stack([rng.uniform(-self.x_range, self.x_range, n_chains),
+                               np.zeros(n_chains)], -1)
+            controls = rng.uniform(-self.u_max, self.u_max, (n_chains, length, 1))
+            states = self.well.simulate(state0, controls, progress=progress)
+            return TrajectorySet(y=states[..., :1], u=controls, head=states,
+                                 head_names=("x", "v"), params=params)
+
+        return cached(params, make) if cache else make()
+
+
+def control_dataset(n_steps: int = 500_000, seed: int = 0, rest_share: float = 0.5,
+                    rest_chain: int = 500, cache: bool = True) -> TrajectorySet:
+    """Training data for control models: the paper's data mixed with :class:`RestStarts`.
+
+    Args:
+        n_steps: total steps.
+        seed: data seed (the paper part uses ``seed``, the rest starts ``seed + 1000``).
+        rest_share: share of the steps that start from rest with |u| <= 1.
+        rest_chain: length of each rest-start chain (short: many starts from rest).
+
+    Returns:
+        A :class:`~ekm_lite.data.TrajectorySet` whose chains are ``rest_chain`` steps long.
+    """
+    n_rest = int(round(n_steps * rest_share / rest_chain)) * rest_chain
+    n_paper = n_steps - n_rest
+    if n_paper % rest_chain or n_paper < 0:
+        raise ValueError(f"n_steps {n_steps} and rest_share {rest_share} must leave a multiple "
+                         f"of rest_chain ({rest_chain}) steps for each part")
+    parts = []
+    if n_paper:
+        paper = DoubleWell().dataset(n_steps=n_paper, n_chains=50, seed=seed, cache=cache,
+                                     progress=False)
+        L = rest_chain  # cut the paper's long chains into pieces of the same length
+        k = paper.u.shape[1] // L
+        y = paper.y[:, : k * L + 1]
+        parts.append(TrajectorySet(
+            np.concatenate([y[:, i * L: (i + 1) * L + 1] for i in range(k)]),
+            np.concatenate([paper.u[:, i * L: (i + 1) * L] for i in range(k)]),
+            np.concatenate([paper.head[:, i * L: (i + 1) * L + 1] for i in range(k)]),
+            paper.head_names, paper.params))
+    if n_rest:
+        parts.append(RestStarts().dataset(n_rest, n_rest // rest_chain, seed + 1000,
+                                          cache=cache))
+    params = dict(system="double_well_control", n_steps=n_steps, seed=seed,
+                  rest_share=rest_share, rest_chain=rest_chain,
+                  parts=[p.params for p in parts])
+    return TrajectorySet(np.concatenate([p.y for p in parts]),
+                         np.concatenate([p.u for p in parts]),
+                         np.concatenate([p.head for p in parts]), ("x", "v"), params)
+
+
 def _torch_stack(tensors, dim):
     import torch
 

@@ -1,0 +1,145 @@
+"""The control tasks on the true double well and the closed loop that judges a controller.
+
+A task starts the particle at rest at x = -1 (the history a controller sees: T + 1 positions of
+-1 and T zero forces) and asks it to bring the particle to rest at ``target`` with forces
+|u| <= ``c_max`` over 150 steps of 0.1 s. The closed-loop cost is
+
+    J = sum_{k=1..150} [(x_k - target)^2 + 0.1 v_k^2] + sum_{k=0..149} 0.01 u_k^2
+
+and a run succeeds when |x - target| < 0.05 and |v| < 0.05 on each of its last 10 steps.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ekm_lite.systems.double_well import DoubleWell
+
+Q_X, Q_V, R_U = 1.0, 0.1, 0.01  # weights of the stage cost
+
+
+@dataclass(frozen=True)
+class Task:
+    """One closed-loop task on the double well.
+
+    Attributes:
+        name: a short label.
+        target: the position to bring the particle to rest at.
+        c_max: the force bound.
+        steps: closed-loop steps of 0.1 s.
+        x0: the start position (at rest).
+        best_cost: the best open-loop cost over the whole run found offline on the true map
+            (the issue's 38-start search: iLQR and IPOPT agree to 1e-8), for reference only.
+    """
+
+    name: str
+    target: float
+    c_max: float
+    steps: int = 150
+    x0: float = -1.0
+    best_cost: float | None = None
+
+
+TASKS = {
+    "A": Task("A: well to well, |u| <= 1", 1.0, 1.0, best_cost=89.12),
+    "B": Task("B: hilltop, |u| <= 1", 0.0, 1.0, best_cost=17.60),
+    "A5": Task("A: well to well, |u| <= 5", 1.0, 5.0, best_cost=24.76),
+    "B5": Task("B: hilltop, |u| <= 5", 0.0, 5.0, best_cost=5.139),
+    "A05": Task("A: well to well, |u| <= 0.5", 1.0, 0.5, best_cost=205.44),
+}
+
+
+def stage_costs(states: np.ndarray, forces: np.ndarray, target: float) -> np.ndarray:
+    """Cost of each step k = 0..N-1: 0.01 u_k^2 plus the state cost at k + 1.
+
+    Args:
+        states: (N + 1, 2) [x, v] from the start.
+        forces: (N,) forces.
+    """
+    x, v = states[1:, 0], states[1:, 1]
+    return Q_X * (x - target) ** 2 + Q_V * v**2 + R_U * forces**2
+
+
+@dataclass
+class ClosedLoop:
+    """What one closed loop did.
+
+    Attributes:
+        states: (steps + 1, 2) true [x, v].
+        forces: (steps,) applied forces.
+        solve_times: (steps,) seconds the controller took for each force.
+        cost: the closed-loop cost J.
+        success: at rest at the target (|x - target|, |v| < 0.05) on the last 10 steps.
+        arrival: first step from which the particle stays in that box to the end (None if not).
+        clipped: how many returned forces the controller reported clipped to the bound.
+    """
+
+    task: Task
+    states: np.ndarray
+    forces: np.ndarray
+    solve_times: np.ndarray
+    cost: float
+    success: bool
+    arrival: int | None
+    clipped: int = 0
+    plans: list = field(default_factory=list, repr=False)
+
+
+def in_box(states: np.ndarray, target: float, tol: float = 0.05) -> np.ndarray:
+    """(N,) whether each state is at rest at the target."""
+    return (np.abs(states[:, 0] - target) < tol) & (np.abs(states[:, 1]) < tol)
+
+
+def run_closed_loop(controller, task: Task, steps: int | None = None,
+                    well: DoubleWell | None = None, keep_plans: bool = False) -> ClosedLoop:
+    """Run ``controller`` on the true double well for one task.
+
+    The controller sees only past positions and forces: at step k it gets the positions
+    x_{k-T}..x_k (T + 1, 1) and forces u_{k-T}..u_{k-1} (T, 1), where T = ``controller.history``
+    and the times before the start repeat the initial rest.
+
+    Args:
+        controller: a callable ``(y_hist, u_hist) -> float`` with ``history`` and ``reset()``.
+        task: the task.
+        steps: override the task's number of steps (short runs in tests and chapters).
+        well: the true system (default: the paper's double well).
+        keep_plans: store a copy of ``controller.plan`` after every step.
+
+    Raises:
+        ValueError: a controller returned a non-finite force or one outside +-c_max.
+    """
+    well = well or DoubleWell()
+    steps = task.steps if steps is None else steps
+    T = controller.history
+    controller.reset()
+    x_hist = [task.x0] * (T + 1)
+    u_hist = [0.0] * T
+    states = np.zeros((steps + 1, 2))
+    states[0] = task.x0, 0.0
+    forces, times, plans = np.zeros(steps), np.zeros(steps), []
+    for k in range(steps):
+        start = time.perf_counter()
+        u = controller(np.array(x_hist[-(T + 1):])[:, None], np.array(u_hist[-T:] if T else [])
+                       .reshape(T, 1))
+        times[k] = time.perf_counter() - start
+        if not np.isfinite(u) or abs(u) > task.c_max + 1e-9:
+            raise ValueError(f"controller returned force {u!r} at step {k}; the bound is "
+                             f"+-{task.c_max}")
+        forces[k] = u = float(np.clip(u, -task.c_max, task.c_max))
+        states[k + 1] = well.step(states[k : k + 1], [[u]])[0]
+        x_hist.append(states[k + 1, 0])
+        u_hist.append(u)
+        if keep_plans:
+            plans.append(getattr(controller, "plan", None))
+    ok = in_box(states[1:], task.target)
+    success = bool(steps >= 10 and ok[-10:].all())
+    arrival = None
+    if ok[-1]:
+        outside = np.flatnonzero(~ok)
+        arrival = int(outside[-1] + 2) if len(outside) else 1
+    return ClosedLoop(task, states, forces, times, float(stage_costs(states, forces,
+                      task.target).sum()), success, arrival,
+                      int(getattr(controller, "clipped", 0)), plans)

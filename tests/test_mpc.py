@@ -1,0 +1,163 @@
+"""MPC: the closed-loop harness, the reference NMPC, the Koopman QP, the ICNN exports."""
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("casadi")
+pytest.importorskip("cvxpy")
+
+from ekm_lite.models import make_model  # noqa: E402
+from ekm_lite.mpc import TASKS, Controller, Task, make_controller, run_closed_loop  # noqa: E402
+from ekm_lite.mpc.convex import ConvexMPC  # noqa: E402
+from ekm_lite.mpc.export import icnn_casadi, icnn_cvxpy, icnn_numpy, icnn_weights  # noqa: E402
+from ekm_lite.mpc.linear import LinearMPC  # noqa: E402
+from ekm_lite.mpc.tasks import stage_costs  # noqa: E402
+from ekm_lite.nets import ICNN  # noqa: E402
+from ekm_lite.systems import DoubleWell  # noqa: E402
+
+
+class Constant(Controller):
+    kind = "constant"
+
+    def __init__(self, u, c_max=1.0, history=2):
+        self.u = u
+        super().__init__(0.0, c_max, history)
+
+    def solve(self, y_hist, u_hist):
+        self.seen = (y_hist.copy(), u_hist.copy())
+        return self.u
+
+
+def test_closed_loop_cost_and_history():
+    task = Task("test", target=0.5, c_max=1.0, steps=20)
+    ctrl = Constant(0.3)
+    result = run_closed_loop(ctrl, task)
+    states = DoubleWell().simulate(np.array([[-1.0, 0.0]]), np.full((1, 20, 1), 0.3))[0]
+    np.testing.assert_allclose(result.states, states)
+    assert result.cost == pytest.approx(stage_costs(states, np.full(20, 0.3), 0.5).sum())
+    expected = np.sum((states[1:, 0] - 0.5) ** 2 + 0.1 * states[1:, 1] ** 2) + 20 * 0.01 * 0.09
+    assert result.cost == pytest.approx(expected)
+    y_hist, u_hist = ctrl.seen  # the last call: positions x_17..x_19, forces u_17, u_18
+    np.testing.assert_allclose(y_hist[:, 0], states[17:20, 0])
+    np.testing.assert_allclose(u_hist[:, 0], 0.3)
+    assert not result.success and result.arrival is None
+
+
+def test_closed_loop_rejects_a_force_out_of_bounds():
+    class Cheat(Constant):
+        def __call__(self, y_hist, u_hist):
+            return 2.0
+
+    with pytest.raises(ValueError, match="bound is"):
+        run_closed_loop(Cheat(0.0), Task("t", 0.0, 1.0, steps=3))
+
+
+def test_controller_checks_its_inputs_and_clips():
+    ctrl = Constant(3.0)
+    with pytest.raises(ValueError, match=r"y_hist must be \(3, 1\)"):
+        ctrl(np.zeros((2, 1)), np.zeros((2, 1)))
+    with pytest.raises(ValueError, match="NaN"):
+        ctrl(np.full((3, 1), np.nan), np.zeros((2, 1)))
+    assert ctrl(np.zeros((3, 1)), np.zeros((2, 1))) == 1.0 and ctrl.clipped == 1
+    with pytest.raises(ValueError, match="unknown controller kind"):
+        make_controller("pid")
+
+
+def test_nmpc_reaches_the_best_known_cost():
+    task = TASKS["A5"]
+    result = run_closed_loop(make_controller("nmpc", task.target, task.c_max), task)
+    assert result.success
+    assert result.cost == pytest.approx(task.best_cost, rel=1e-3)  # 24.76, the offline optimum
+
+
+def test_linear_qp_matches_riccati_when_no_constraint_is_active():
+    from scipy.linalg import solve_discrete_are
+
+    rng = np.random.default_rng(0)
+    n, m = 4, 2
+    A = rng.normal(size=(n, n))
+    A *= 0.95 / np.abs(np.linalg.eigvals(A)).max()
+    B = rng.normal(size=(n, m))
+    weights, r = np.array([1.0, 0.5, 2.0, 1.0]), 0.1
+    P = solve_discrete_are(A, B, np.diag(weights), r * np.eye(m))
+    K = np.linalg.solve(r * np.eye(m) + B.T @ P @ B, B.T @ P @ A)
+    mpc = LinearMPC(A, B, np.zeros(n), np.eye(n), np.zeros(n), weights, np.zeros(n), r,
+                    u_max=100.0, horizon=8, terminal=P)
+    for _ in range(3):
+        z0 = rng.normal(size=n)
+        U = mpc.solve(z0)
+        assert np.abs(U).max() < 100  # no bound active
+        np.testing.assert_allclose(U[0], -K @ z0, atol=1e-6)
+
+
+def test_linear_qp_respects_the_bound():
+    mpc = LinearMPC(np.eye(1), np.ones((1, 1)), np.zeros(1), np.eye(1), np.zeros(1),
+                    np.ones(1), np.array([10.0]), 0.01, u_max=0.5, horizon=6)
+    U = mpc.solve(np.zeros(1))
+    np.testing.assert_allclose(U[:, 0], 0.5, atol=1e-6)
+    np.testing.assert_allclose(mpc.outputs(np.zeros(1), U)[:, 0], 0.5 * np.arange(1, 7),
+                               atol=1e-5)
+
+
+@pytest.mark.parametrize("activation", ["softplus", "relu"])
+def test_icnn_exports_match_torch(activation):
+    cp = pytest.importorskip("cvxpy")
+    ca = pytest.importorskip("casadi")
+    torch.manual_seed(0)
+    net = ICNN(5, 3, width=8, depth=3, activation=activation).double()
+    weights = icnn_weights(net)
+    x = torch.randn(6, 5, dtype=torch.float64)
+    expected = net(x).detach().numpy()
+    np.testing.assert_allclose(icnn_numpy(weights, x.numpy()), expected, atol=1e-12)
+    var = cp.Variable(5)
+    expr = icnn_cvxpy(weights, var)
+    assert expr.is_convex()
+    sym = ca.SX.sym("x", 5)
+    f = ca.Function("f", [sym], [icnn_casadi(weights, sym)])
+    for row, want in zip(x.numpy(), expected, strict=True):
+        var.value = row
+        np.testing.assert_allclose(expr.value, want, atol=1e-9)
+        np.testing.assert_allclose(np.asarray(f(row)).ravel(), want, atol=1e-12)
+
+
+def _small(kind):
+    torch.manual_seed(0)
+    extra = {"map_width": 16, "bound_decoder": False} if kind == "extended" else {}
+    model = make_model(kind, "small", n_y=1, n_u=1, head=("x", "v"), n_z=8, icnn_width=16,
+                       lift_width=32, **extra)
+    model.u_low.fill_(-5.0)
+    model.u_high.fill_(5.0)
+    with torch.no_grad():
+        model.dynamics.icnn.W_out.weight.mul_(0.9)  # a stable untrained model
+        if kind == "extended":
+            for p in model.control_map.parameters():
+                p.add_(0.05 * torch.randn_like(p))
+    return model.eval()
+
+
+@pytest.mark.parametrize("kind", ["convex", "extended"])
+def test_block_derivatives_agree_with_casadi(kind):
+    model, plans = _small(kind), []
+    for derivatives in ("blocks", "casadi"):
+        ctrl = ConvexMPC(model, 1.0, 1.0, horizon=12, derivatives=derivatives,
+                         ipopt={"ipopt.tol": 1e-10})
+        ctrl(np.full((3, 1), -0.5), np.zeros((2, 1)))
+        assert ctrl.status == "solved"
+        plans.append(ctrl.plan)
+    np.testing.assert_allclose(plans[0]["forces"], plans[1]["forces"], atol=1e-7)
+
+
+@pytest.mark.parametrize("kind", ["convex", "extended"])
+def test_convex_plan_replays_through_the_model(kind):
+    model = _small(kind)
+    ctrl = make_controller(kind, target=1.0, c_max=1.0, model=model, horizon=12)
+    u = ctrl(np.full((3, 1), -0.5), np.zeros((2, 1)))
+    plan = ctrl.plan
+    assert abs(u) <= 1.0 and np.abs(plan["forces"]).max() <= 1.0 + 1e-6
+    with torch.no_grad():  # the model's own rollout of the planned forces
+        z0 = torch.as_tensor(plan["lifted0"][None], dtype=torch.float32)
+        forces = torch.as_tensor(plan["forces"][None, :, None], dtype=torch.float32)
+        x = model.rollout(z0, forces)[0, :, 0].numpy()
+    tol = 1e-4 if kind == "convex" else 0.05  # extended: h(h^-1(v)) = v only approximately
+    np.testing.assert_allclose(x, plan["positions"], atol=tol)
