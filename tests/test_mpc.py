@@ -161,3 +161,24 @@ def test_convex_plan_replays_through_the_model(kind):
         x = model.rollout(z0, forces)[0, :, 0].numpy()
     tol = 1e-4 if kind == "convex" else 0.05  # extended: h(h^-1(v)) = v only approximately
     np.testing.assert_allclose(x, plan["positions"], atol=tol)
+
+
+def test_ccp_final_iterate_is_feasible_and_its_cost_is_honest():
+    from ekm_lite.mpc.ccp import ConvexPrograms
+
+    model = _small("convex")
+    programs = ConvexPrograms(model, target=1.0, c_max=1.0, horizon=5)
+    z0 = np.linspace(-0.5, 0.5, model.config.n_z)
+    plan = programs.ccp(z0)
+    np.testing.assert_allclose(plan.lifted, plan.rolled, atol=1e-6)  # z_{k+1} = g(z_k, v_k)
+    assert plan.slack.min() > -1e-6 and plan.slack.max() < 1e-6
+    with torch.no_grad():  # the reported cost is that of the forces rolled out by the model
+        x = model.rollout(torch.as_tensor(z0[None], dtype=torch.float32),
+                          torch.as_tensor(plan.forces[None, :, None], dtype=torch.float32))
+    V = programs._a * plan.forces[:, None] + programs._c
+    assert plan.cost == pytest.approx(programs.plan_cost(plan.rolled, V))
+    np.testing.assert_allclose(x[0, :, 0].numpy(), plan.rolled @ programs.C[0] + programs.d[0],
+                               atol=1e-4)
+    assert np.abs(plan.forces).max() <= 1.0 + 1e-6
+    relaxed = programs.relaxation(z0)  # a lower bound on every feasible plan's cost
+    assert relaxed.program_cost <= plan.cost + 1e-6 and relaxed.slack.min() > -1e-6

@@ -28,7 +28,7 @@ def card_eps(info: dict) -> list[float]:
 def card_windows(system: str, info: dict):
     """The card's windows to recompute, and which of the card's windows they are."""
     w = info["windows"]
-    if system == "double_well":
+    if system.startswith("double_well"):  # double_well and double_well_control
         windows = heldout_windows(n_windows=w["n_windows"], horizon=w["horizon"],
                                   max_history=w["max_history"], seed=w["data_seed"])
         return windows.subset(SUBSET), SUBSET

@@ -37,7 +37,9 @@ def make_controller(kind: str, target: float = 1.0, c_max: float = 1.0, model=No
         target: the position to bring the particle to rest at.
         c_max: the force bound.
         model: the learned model (default: the shipped one in :data:`DEFAULT_MODELS`).
-        **options: passed to the controller (``horizon``, ``velocity``, ``solver``, ...).
+        **options: passed to the controller (``horizon``, ``velocity``, ...);
+            ``solver="ccp"`` makes the convex controller solve each step by the penalty
+            convex-concave procedure (:mod:`ekm_lite.mpc.ccp`) instead of IPOPT.
 
     Raises:
         ValueError: an unknown kind, or a model of the wrong class.
@@ -58,6 +60,12 @@ def make_controller(kind: str, target: float = 1.0, c_max: float = 1.0, model=No
         from ekm_lite.mpc.linear import KoopmanMPC
 
         return KoopmanMPC(model, target, c_max, **options)
+    if options.pop("solver", "ipopt") == "ccp":
+        if kind != "convex":
+            raise ValueError("solver='ccp' is implemented for the convex controller only")
+        from ekm_lite.mpc.ccp import CCPMPC
+
+        return CCPMPC(model, target, c_max, **options)
     from ekm_lite.mpc.convex import ConvexMPC
 
     return ConvexMPC(model, target, c_max, **options)

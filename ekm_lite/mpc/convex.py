@@ -37,6 +37,9 @@ class ConvexMPC(Controller):
         ipopt: extra CasADi / IPOPT options (e.g. ``{"ipopt.hessian_approximation":
             "limited-memory"}``).
         symbolic: "SX" or "MX" for the exported networks (default: SX for small ones).
+        max_violation: a plan that stopped at ``max_iter`` is used if it violates the model's
+            equations by at most this much (counted in ``unconverged``); otherwise the
+            controller falls back to the shifted previous plan.
         derivatives: "blocks" (assembled from per-step Jacobians and Hessians, fast; needs
             ``velocity="head"``) or "casadi" (CasADi's automatic sparse derivatives).
 
@@ -49,13 +52,14 @@ class ConvexMPC(Controller):
     def __init__(self, model: LiftedModel, target: float = 1.0, c_max: float = 1.0,
                  horizon: int = 40, velocity: str = "head", max_iter: int = 100,
                  dt: float = 0.1, ipopt: dict | None = None, symbolic: str | None = None,
-                 derivatives: str = "blocks"):
+                 derivatives: str = "blocks", max_violation: float = 1e-3):
         if model.kind not in ("convex", "extended"):
             raise ValueError(f"ConvexMPC needs a convex or extended model, got {model.kind!r}")
         super().__init__(target, c_max, history=model.history)
         self.kind = model.kind
         ca = casadi()
         self.model, self.horizon, self.velocity = model.eval(), horizon, velocity
+        self.max_violation = max_violation
         N, n_z, n_u = horizon, model.config.n_z, model.config.n_u
         lo, hi = (t.double().numpy() for t in (model.u_low, model.u_high))
         if c_max > np.min(np.abs(np.r_[lo, hi])) + 1e-9:
@@ -117,6 +121,7 @@ class ConvexMPC(Controller):
     def reset(self) -> None:
         super().reset()
         self._guess = None
+        self.unconverged = 0
 
     def _initial(self, z0: np.ndarray) -> np.ndarray:
         N, n_z, n_u = self._sizes
@@ -155,17 +160,24 @@ class ConvexMPC(Controller):
                                lbg=self._lbg, ubg=self._ubg)
             stats = self._solver.stats()
             w = np.asarray(sol["x"]).ravel()
-            if not np.all(np.isfinite(w)) or stats["return_status"] not in (
-                    "Solve_Succeeded", "Solved_To_Acceptable_Level"):
+            if not np.all(np.isfinite(w)):
                 self.status = "failed: " + stats["return_status"]
                 return self.fallback()
             U, X = (np.asarray(a) for a in self._outputs(w, z0))
-        self.status = "solved"
-        Z = w[: n_z * N].reshape(N, n_z)
-        V = w[n_z * N:].reshape(N, n_u)
-        self._guess = (Z, V)
+            violation = float(np.max(np.abs(np.asarray(sol["g"]).ravel()[: n_z * N])))
+        Z, V = w[: n_z * N].reshape(N, n_z), w[n_z * N:].reshape(N, n_u)
+        self._guess = (Z, V)  # the next step starts here, converged or not
+        if stats["return_status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
+            self.status = "solved"
+        elif violation <= self.max_violation:  # feasible but not optimal: still a valid plan
+            self.status = f"not converged ({stats['return_status']}); plan used"
+            self.unconverged += 1
+        else:
+            self.status = (f"failed: {stats['return_status']}, model equations violated by "
+                           f"{violation:.1e}")
+            return self.fallback()
         self.plan = {"forces": U[0].copy(), "positions": X[0].copy(), "lifted": Z, "v": V,
-                     "lifted0": z0, "iterations": stats["iter_count"]}
+                     "lifted0": z0, "iterations": stats["iter_count"], "violation": violation}
         return float(U[0, 0])
 
 

@@ -1,0 +1,223 @@
+"""The convex-programming view of Convex Koopman MPC: the relaxation and the penalty CCP.
+
+With z_{k+1} = g(z_k, v_k), g convex, the planning problem has a convex cost but a non-convex
+constraint set (an equality with a convex function). Two convex programs bracket it:
+
+* the **relaxation** replaces the equality by z_{k+1} >= g(z_k, v_k), a convex set. Its optimum
+  is a lower bound on the true one, and it is the true optimum whenever it is *tight*
+  (z_{k+1} = g at the solution). That holds when the cost is non-decreasing in every lifted
+  coordinate it charges and the dynamics are non-decreasing in z (pushing a state up never
+  helps). A tracking cost such as (x - target)^2 is not monotone, so the solver lifts
+  unobserved coordinates above g wherever that lowers the cost: :func:`relaxation_gap`
+  measures by how much.
+* the **penalty convex-concave procedure** (Lipp & Boyd, 2016) keeps z_{k+1} >= g and replaces
+  z_{k+1} <= g by z_{k+1} <= g(x^i) + J(x^i)(x - x^i) + s, the linearization at the current
+  iterate (which under-estimates the convex g, so the constraint is a restriction), with
+  slack s >= 0 charged tau * sum(s), tau growing each round. Each round is a convex program;
+  the sequence converges to a local optimum of the original problem. It is not a global
+  method: "globally optimal" holds for each convex subproblem, not for the whole.
+
+Both are built once in cvxpy with parameters (DPP) and solved with Clarabel.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ekm_lite.models.base import LiftedModel
+from ekm_lite.mpc.base import Controller, cvxpy, limit_threads
+from ekm_lite.mpc.export import icnn_cvxpy, icnn_numpy, icnn_weights
+from ekm_lite.mpc.linear import lift, output_map
+from ekm_lite.mpc.tasks import Q_V, Q_X, R_U
+
+
+@dataclass
+class ConvexPlan:
+    """A plan from a convex program.
+
+    Attributes:
+        forces: (N,) physical forces.
+        lifted: (N, n_z) the program's lifted states z_1..z_N.
+        rolled: (N, n_z) the lifted states the model gives for those forces (g rolled out).
+        cost: the cost of the rolled-out states and the forces (what the plan really costs
+            under the model).
+        program_cost: the optimal value of the (last) convex program.
+        slack: (N, n_z) z_{k+1} - g(z_k, v_k) of the program's states (>= 0).
+        rounds: convex solves (1 for the relaxation).
+    """
+
+    forces: np.ndarray
+    lifted: np.ndarray
+    rolled: np.ndarray
+    cost: float
+    program_cost: float
+    slack: np.ndarray
+    rounds: int
+
+
+class ConvexPrograms:
+    """The relaxation and the penalty CCP for a Convex Koopman model (normalized v = a u + c).
+
+    Args:
+        model: a :class:`~ekm_lite.models.ConvexKoopmanModel`.
+        target, c_max: the task.
+        horizon: N.
+
+    Example:
+        >>> programs = ConvexPrograms(load_pretrained("double_well_control", "convex"),
+        ...                           target=0.0, c_max=1.0, horizon=20)   # doctest: +SKIP
+        >>> plan = programs.relaxation(z0)                                  # doctest: +SKIP
+        >>> plan.slack.max()   # how loose the relaxation is for this tracking cost  # +SKIP
+    """
+
+    def __init__(self, model: LiftedModel, target: float, c_max: float, horizon: int = 20):
+        if model.kind != "convex":
+            raise ValueError(f"ConvexPrograms needs a convex model, got {model.kind!r}")
+        cp = cvxpy()
+        self.model, self.N, self.target, self.c_max = model, horizon, target, c_max
+        n_z, n_u, N = model.config.n_z, model.config.n_u, horizon
+        lo, hi = (t.double().numpy() for t in (model.u_low, model.u_high))
+        self._a, self._c = 2 / (hi - lo), -(hi + lo) / (hi - lo)
+        self.C, self.d = output_map(model, "head")
+        self.weights = icnn_weights(model.dynamics.icnn)
+        self.z0 = cp.Parameter(n_z)
+        self.Z, self.V = cp.Variable((N, n_z)), cp.Variable((N, n_u))
+        self.S = cp.Variable((N, n_z), nonneg=True)
+        self.tau = cp.Parameter(nonneg=True)
+        # the linearization of g at step k: Jz z_k + Jv v_k + b (z_0 is known: its term is in b)
+        self.Jz = [cp.Parameter((n_z, n_z)) for _ in range(N)]
+        self.Jv = [cp.Parameter((n_z, n_u)) for _ in range(N)]
+        self.b = [cp.Parameter(n_z) for _ in range(N)]
+        prev = [self.z0] + [self.Z[k] for k in range(N - 1)]
+        inputs = [cp.hstack([prev[k], self.V[k]]) for k in range(N)]
+        above = [icnn_cvxpy(self.weights, x) <= self.Z[k] for k, x in enumerate(inputs)]
+        below = [self.Z[k] <= (self.Jz[k] @ self.Z[k - 1] if k else 0) + self.Jv[k] @ self.V[k]
+                 + self.b[k] + self.S[k] for k in range(N)]
+        box = [cp.abs((self.V - self._c) / self._a) <= c_max]
+        Y = self.Z @ self.C.T + self.d  # (N, 2): x and v of every lifted state
+        cost = (Q_X * cp.sum_squares(Y[:, 0] - target) + Q_V * cp.sum_squares(Y[:, 1])
+                + R_U * cp.sum_squares((self.V - self._c) / self._a))
+        self.cost = cost
+        self._relaxed = cp.Problem(cp.Minimize(cost), above + box)
+        self._ccp = cp.Problem(cp.Minimize(cost + self.tau * cp.sum(self.S)),
+                               above + below + box)
+        if not (self._relaxed.is_dpp() and self._ccp.is_dpp()):  # pragma: no cover
+            raise RuntimeError("the convex programs are not DPP")
+
+    # ------------------------------------------------------------------ helpers
+    def rollout(self, z0: np.ndarray, V: np.ndarray) -> np.ndarray:
+        """Lifted states (N, n_z) under normalized controls V (N, n_u), float64."""
+        z, out = z0, []
+        for v in V:
+            z = icnn_numpy(self.weights, np.r_[z, v])
+            out.append(z)
+        return np.array(out)
+
+    def plan_cost(self, Z: np.ndarray, V: np.ndarray) -> float:
+        """The task cost of lifted states Z (N, n_z) and normalized controls V."""
+        Y = Z @ self.C.T + self.d
+        u = (V - self._c) / self._a
+        return float(Q_X * np.sum((Y[:, 0] - self.target) ** 2) + Q_V * np.sum(Y[:, 1] ** 2)
+                     + R_U * np.sum(u**2))
+
+    def _jacobians(self, X: np.ndarray) -> list[np.ndarray]:
+        icnn = self.model.dynamics.icnn.double()
+        try:
+            x = torch.as_tensor(X, dtype=torch.float64)
+            jac = torch.func.vmap(torch.func.jacrev(icnn))(x)  # (N, n_z, n_z + n_u)
+        finally:
+            self.model.dynamics.icnn.float()
+        return list(jac.detach().numpy())
+
+    def _solve(self, problem) -> None:
+        with limit_threads():
+            problem.solve(solver="CLARABEL")
+        if problem.status not in ("optimal", "optimal_inaccurate"):
+            raise RuntimeError(f"convex program failed: {problem.status}")
+
+    def _plan(self, z0: np.ndarray, program_cost: float, rounds: int) -> ConvexPlan:
+        Z, V = np.asarray(self.Z.value), np.asarray(self.V.value)
+        rolled = self.rollout(z0, V)
+        prev = np.concatenate([z0[None], Z[:-1]])
+        slack = Z - icnn_numpy(self.weights, np.concatenate([prev, V], 1))
+        return ConvexPlan((V[:, 0] - self._c[0]) / self._a[0], Z, rolled,
+                          self.plan_cost(rolled, V), program_cost, slack, rounds)
+
+    # ------------------------------------------------------------------ the two programs
+    def relaxation(self, z0: np.ndarray) -> ConvexPlan:
+        """Solve min cost s.t. z_{k+1} >= g(z_k, v_k) once: a lower bound, tight or not."""
+        self.z0.value = np.asarray(z0, float)
+        self._solve(self._relaxed)
+        return self._plan(self.z0.value, float(self._relaxed.value), 1)
+
+    def ccp(self, z0: np.ndarray, V0: np.ndarray | None = None, tau: float = 1.0,
+            growth: float = 2.0, tau_max: float = 1e5, rounds: int = 60,
+            tol: float = 1e-7) -> ConvexPlan:
+        """The penalty convex-concave procedure from controls V0 (default: zero force).
+
+        Stops when the slack and the change of the program's value are below ``tol``; the
+        returned plan's ``rolled`` states satisfy z_{k+1} = g(z_k, v_k) exactly, and its
+        ``cost`` is the cost of those states.
+        """
+        z0 = np.asarray(z0, float)
+        self.z0.value = z0
+        n_u = self.V.shape[1]
+        V = np.broadcast_to(self._c, (self.N, n_u)).copy() if V0 is None else np.asarray(V0)
+        Z = self.rollout(z0, V)
+        last = np.inf
+        for i in range(1, rounds + 1):
+            X = np.concatenate([np.concatenate([z0[None], Z[:-1]]), V], 1)  # (N, n_z + n_u)
+            G = icnn_numpy(self.weights, X)
+            n_z = z0.shape[0]
+            for k, J in enumerate(self._jacobians(X)):
+                self.Jz[k].value, self.Jv[k].value = J[:, :n_z], J[:, n_z:]
+                # g(X_k) + J (x - X_k); at k = 0 the z-part is the known z_0 = X_0's
+                self.b[k].value = G[k] - (J[:, n_z:] @ X[k, n_z:] if k == 0 else J @ X[k])
+            self.tau.value = tau
+            self._solve(self._ccp)
+            done = i
+            Z, V = np.asarray(self.Z.value), np.asarray(self.V.value)
+            value = float(self._ccp.value)
+            if np.asarray(self.S.value).max() < tol and abs(last - value) < tol * max(
+                    1.0, abs(value)):
+                break
+            last, tau = value, min(tau * growth, tau_max)
+        return self._plan(z0, value, done)
+
+
+class CCPMPC(Controller):
+    """Convex Koopman MPC solved by the penalty CCP each step (slow: a teaching controller).
+
+    Each step starts the procedure from the previous plan's controls, shifted by one step.
+    """
+
+    kind = "convex"
+
+    def __init__(self, model: LiftedModel, target: float = 1.0, c_max: float = 1.0,
+                 horizon: int = 20, **ccp_options):
+        super().__init__(target, c_max, history=model.history)
+        self.model, self.horizon = model.eval(), horizon
+        self.programs = ConvexPrograms(model, target, c_max, horizon)
+        self.ccp_options = ccp_options
+
+    def reset(self) -> None:
+        super().reset()
+        self._V = None
+
+    def solve(self, y_hist: np.ndarray, u_hist: np.ndarray) -> float:
+        z0 = lift(self.model, y_hist, u_hist)
+        V0 = None if self._V is None else np.concatenate([self._V[1:], self._V[-1:]])
+        try:
+            plan = self.programs.ccp(z0, V0, **self.ccp_options)
+        except RuntimeError as err:
+            self.status = f"failed: {err}"
+            return self.fallback()
+        self.status = "solved"
+        self._V = self.programs._a * plan.forces[:, None] + self.programs._c
+        x = plan.rolled @ self.programs.C[0] + self.programs.d[0]
+        self.plan = {"forces": plan.forces, "positions": x, "lifted0": z0,
+                     "rounds": plan.rounds, "cost": plan.cost}
+        return float(plan.forces[0])
