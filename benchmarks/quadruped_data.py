@@ -2,7 +2,9 @@
 
     python benchmarks/quadruped_data.py                   # speed + tip-over table (long)
     python benchmarks/quadruped_data.py --steps 20000     # a quicker tip-over table
-    python benchmarks/quadruped_data.py --steps 20000 --json book/data/quadruped_tipping.json
+    python benchmarks/quadruped_data.py --skip-tipping --speed-steps 20000   # speed only
+    python benchmarks/quadruped_data.py --steps 20000 --shipped-steps 100000 \
+        --json book/data/quadruped_tipping.json
 
 Prints two markdown tables: steps per second of ``Quadruped.dataset`` with 1 and 2 worker
 processes, and, for the stock body and widened ones, the number of flips (upright -> upside
@@ -32,7 +34,8 @@ from ekm_lite.systems import Quadruped
 BODIES = {
     "stock (collision box 0.05 x 0.25 x 0.19)": None,
     "widened sideways (0.88 x 1.5 x 0.19)": (0.88, 1.5, 0.19),
-    "1.5 x 1.5 x 0.19 (shipped)": (1.5, 1.5, 0.19),
+    "1.5 x 1.5 x 0.19": (1.5, 1.5, 0.19),
+    "2 x 2 x 0.19 (shipped)": (2.0, 2.0, 0.19),
 }
 
 
@@ -49,7 +52,10 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--substeps", type=int, nargs="+", default=[18])
     parser.add_argument("--skip-speed", action="store_true")
+    parser.add_argument("--skip-tipping", action="store_true")
     parser.add_argument("--json", type=Path, help="also store the tip-over table here")
+    parser.add_argument("--shipped-steps", type=int,
+                        help="steps for the shipped body (default: --steps)")
     parser.add_argument("--bodies", nargs="+", metavar="AxBxC",
                         help="body boxes to test instead of the default ones ('stock' for none)")
     args = parser.parse_args()
@@ -67,6 +73,9 @@ def main() -> None:
 
     bodies = BODIES if not args.bodies else {
         b: None if b == "stock" else tuple(float(x) for x in b.split("x")) for b in args.bodies}
+    if args.skip_tipping:
+        return
+    shipped = Quadruped().body_size
     chunks = 10  # independent random runs per body, spread over the workers
     context = multiprocessing.get_context("spawn")
     lines = ["| body | substeps | steps | flips | upside down | COM 5-95% (m) | COM max (m) |",
@@ -74,15 +83,16 @@ def main() -> None:
     print("\n" + "\n".join(lines))
     with ProcessPoolExecutor(args.workers, mp_context=context) as pool:
         for name, body in bodies.items():
+            steps = args.shipped_steps if body == shipped and args.shipped_steps else args.steps
             for substeps in args.substeps:
-                jobs = [pool.submit(tip_run, body, substeps, args.steps // chunks, 1000 + k)
+                jobs = [pool.submit(tip_run, body, substeps, steps // chunks, 1000 + k)
                         for k in range(chunks)]
                 results = [j.result() for j in jobs]
                 flips = sum(r[0] for r in results)
                 down = sum(r[1] for r in results) / sum(len(r[2]) for r in results)
                 com = np.concatenate([r[2] for r in results])
                 lo, hi = np.percentile(com, [5, 95])
-                lines.append(f"| {name} | {substeps} | {args.steps:,} | {flips} | "
+                lines.append(f"| {name} | {substeps} | {steps:,} | {flips} | "
                              f"{100 * down:.1f}% | {lo:.2f}-{hi:.2f} | {com.max():.2f} |")
                 print(lines[-1], flush=True)
     if args.json:

@@ -46,7 +46,9 @@ def test_loaded_body_has_the_files_inertia():
     finally:
         client.disconnect()
     assert mass == pytest.approx(12.0)
-    assert inertia == pytest.approx((12 / 12 * (1.5**2 + 0.19**2),) * 2 + (4.5,), rel=1e-5)
+    a, b, c = sim.body_size
+    assert inertia == pytest.approx((12 / 12 * (b**2 + c**2), 12 / 12 * (a**2 + c**2),
+                                     12 / 12 * (a**2 + b**2)), rel=1e-5)
     assert masses.sum() == pytest.approx(12 + 4 * (2.75 + 0.625 + 0.2 + 0.15))
 
 

@@ -91,7 +91,7 @@ class Controller:
         u = self.solve(y_hist, u_hist)
         if self.status == "solved":
             self._shift = 0
-        if abs(u) > self.c_max:
+        if abs(u) > self.c_max * (1 + 1e-6):  # beyond a solver's bound tolerance
             self.clipped += 1
         return float(np.clip(u, -self.c_max, self.c_max))
 

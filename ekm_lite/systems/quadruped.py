@@ -109,7 +109,7 @@ class Quadruped:
         substeps: physics steps per timestep (PyBullet's own default is 240 Hz, i.e. 18).
         body_size: the widened body box (visual and collision), meters. The stock collision
             box is 0.05 x 0.25 x 0.19 m; see ``benchmarks/quadruped_data.py`` for the tip-over
-            counts that chose 1.5 x 1.5. None: the stock file (for comparison).
+            counts that chose 2 x 2. None: the stock file (for comparison).
         joint_speed: velocity target of a hip or knee at |u| = 1 (the URDF allows 30 rad/s,
             which makes the robot jump).
         burn_in: random-control steps after the reset before a trajectory starts.
@@ -123,7 +123,7 @@ class Quadruped:
 
     dt: float = 0.075
     substeps: int = 18
-    body_size: tuple[float, float, float] | None = (1.5, 1.5, 0.19)
+    body_size: tuple[float, float, float] | None = (2.0, 2.0, 0.19)
     joint_speed: float = 10.0
     burn_in: int = 50
 
