@@ -2,7 +2,7 @@
 
     python benchmarks/mpc_double_well.py                       # all kinds, all five tasks
     python benchmarks/mpc_double_well.py --kinds nmpc koopman --tasks A B
-    python benchmarks/mpc_double_well.py --json build/mpc.json  # also store the rows
+    python benchmarks/mpc_double_well.py --json build/mpc.json  # also store rows + trajectories
 
 For each controller and task: success (at rest at the target on the last 10 steps), the
 closed-loop cost and its ratio to the NMPC reference, the arrival step, and the solve time per
@@ -55,7 +55,10 @@ def main() -> None:
                    "cost": result.cost, "ratio": ratio, "arrival": result.arrival,
                    "ms_median": float(np.median(ms)), "ms_p95": float(np.percentile(ms, 95)),
                    "ms_max": float(ms.max()), "clipped": result.clipped,
-                   "fallbacks": ctrl.fallbacks, "horizon": getattr(ctrl, "horizon", None)}
+                   "fallbacks": ctrl.fallbacks, "horizon": getattr(ctrl, "horizon", None),
+                   "positions": result.states[:, 0].round(6).tolist(),
+                   "velocities": result.states[:, 1].round(6).tolist(),
+                   "forces": result.forces.round(6).tolist()}
             rows.append(row)
             print(f"| {kind} (N {row['horizon']}) | {task.name} | "
                   f"{'yes' if result.success else 'no'} | {result.cost:.2f} | {ratio:.3f} | "

@@ -13,6 +13,9 @@ parts:
   - caption: The quadruped
     chapters:
       - file: 06_quadruped
+  - caption: Control
+    chapters:
+      - file: 07_mpc
   - caption: Back matter
     chapters:
       - file: bibliography

@@ -79,3 +79,43 @@ def plot_horizon_histogram(ax, horizons: Mapping[str, np.ndarray], bins: int = 4
     ax.set_xlabel("valid prediction horizon (steps)")
     ax.set_ylabel("windows")
     ax.legend(fontsize="small")
+
+
+def animate_double_well(runs: Mapping[str, np.ndarray], target: float, dt: float = 0.1,
+                        every: int = 2, interval: int = 80):
+    """An animation of closed loops: each particle on the potential U(x) = (1 - x^2)^2.
+
+    Args:
+        runs: name -> (N + 1,) positions of one closed loop (all the same length).
+        target: the task's target, drawn as a dashed line.
+        dt: timestep, for the clock.
+        every: draw every ``every``-th step.
+
+    Returns:
+        A ``matplotlib.animation.FuncAnimation`` (show it with ``HTML(anim.to_jshtml())``);
+        its figure is closed, so it is not drawn a second time.
+    """
+    import matplotlib.pyplot as plt
+    from matplotlib import animation
+
+    x = np.linspace(-1.7, 1.7, 200)
+    fig, ax = plt.subplots(figsize=(5.5, 2.8))
+    ax.plot(x, (1 - x**2) ** 2, color="0.6")
+    ax.axvline(target, ls="--", color="0.4", lw=1)
+    ax.set(xlim=(-1.7, 1.7), ylim=(-0.2, 2.2), xlabel="x", ylabel="U(x)")
+    dots = {name: ax.plot([], [], "o", ms=10, color=_color(name, i), label=name)[0]
+            for i, name in enumerate(runs)}
+    ax.legend(loc="upper center", fontsize=8, ncol=len(runs))
+    clock = ax.text(0.02, 0.9, "", transform=ax.transAxes)
+    n = len(next(iter(runs.values())))
+
+    def draw(frame):
+        k = min(frame * every, n - 1)
+        for name, positions in runs.items():
+            dots[name].set_data([positions[k]], [(1 - positions[k] ** 2) ** 2])
+        clock.set_text(f"t = {k * dt:.1f} s")
+        return (*dots.values(), clock)
+
+    anim = animation.FuncAnimation(fig, draw, frames=(n - 1) // every + 1, interval=interval)
+    plt.close(fig)
+    return anim
