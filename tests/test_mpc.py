@@ -182,3 +182,13 @@ def test_ccp_final_iterate_is_feasible_and_its_cost_is_honest():
     assert np.abs(plan.forces).max() <= 1.0 + 1e-6
     relaxed = programs.relaxation(z0)  # a lower bound on every feasible plan's cost
     assert relaxed.program_cost <= plan.cost + 1e-6 and relaxed.slack.min() > -1e-6
+
+
+@pytest.mark.parametrize("velocity", ["head", "difference"])
+def test_koopman_controller_answers_within_the_bound(velocity):
+    ctrl = make_controller("koopman", target=1.0, c_max=1.0, velocity=velocity)
+    u = ctrl(np.full((3, 1), -1.0), np.zeros((2, 1)))
+    assert ctrl.status == "solved" and abs(u) <= 1.0
+    assert ctrl.plan["forces"].shape == (ctrl.horizon,)
+    with pytest.raises(ValueError, match="needs a 'koopman' model"):
+        make_controller("koopman", model=_small("convex"))

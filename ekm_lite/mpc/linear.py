@@ -210,7 +210,7 @@ class _DifferenceQP(LinearMPC):
                 G[k, j] = (C @ self._powers[k - j] @ B)[0, 0]
         self.x_last = cp.Parameter()  # the current position x_0
         X = self.free[:, 0] + G @ self.U[:, 0]
-        V = (X - cp.hstack([cp.reshape(self.x_last, (1,)), X[:-1]])) / dt
+        V = (X - cp.hstack([cp.reshape(self.x_last, (1,), order="C"), X[:-1]])) / dt
         cost = Q_X * cp.sum_squares(X - target) + Q_V * cp.sum_squares(V)
         cost += R_U * cp.sum_squares(self.U)
         self.problem = cp.Problem(cp.Minimize(cost), [cp.abs(self.U) <= c_max])
