@@ -192,3 +192,11 @@ def test_koopman_controller_answers_within_the_bound(velocity):
     assert ctrl.plan["forces"].shape == (ctrl.horizon,)
     with pytest.raises(ValueError, match="needs a 'koopman' model"):
         make_controller("koopman", model=_small("convex"))
+
+
+def test_a_bound_outside_the_training_box_is_refused():
+    from ekm_lite.mpc.ccp import ConvexPrograms
+
+    for build in (lambda m: ConvexPrograms(m, 1.0, 6.0), lambda m: ConvexMPC(m, 1.0, 6.0)):
+        with pytest.raises(ValueError, match="leaves the model's training box"):
+            build(_small("convex"))

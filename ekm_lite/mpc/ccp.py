@@ -22,6 +22,7 @@ Both are built once in cvxpy with parameters (DPP) and solved with Clarabel.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,7 +31,7 @@ import torch
 from ekm_lite.models.base import LiftedModel
 from ekm_lite.mpc.base import Controller, cvxpy, limit_threads
 from ekm_lite.mpc.export import icnn_cvxpy, icnn_numpy, icnn_weights
-from ekm_lite.mpc.linear import lift, output_map
+from ekm_lite.mpc.linear import force_scaling, lift, output_map
 from ekm_lite.mpc.tasks import Q_V, Q_X, R_U
 
 
@@ -79,10 +80,10 @@ class ConvexPrograms:
         cp = cvxpy()
         self.model, self.N, self.target, self.c_max = model, horizon, target, c_max
         n_z, n_u, N = model.config.n_z, model.config.n_u, horizon
-        lo, hi = (t.double().numpy() for t in (model.u_low, model.u_high))
-        self._a, self._c = 2 / (hi - lo), -(hi + lo) / (hi - lo)
+        self._a, self._c = force_scaling(model, c_max)  # normalized = a u + c
         self.C, self.d = output_map(model, "head")
         self.weights = icnn_weights(model.dynamics.icnn)
+        self._icnn64 = copy.deepcopy(model.dynamics.icnn).double()  # for the Jacobians
         self.z0 = cp.Parameter(n_z)
         self.Z, self.V = cp.Variable((N, n_z)), cp.Variable((N, n_u))
         self.S = cp.Variable((N, n_z), nonneg=True)
@@ -124,12 +125,8 @@ class ConvexPrograms:
                      + R_U * np.sum(u**2))
 
     def _jacobians(self, X: np.ndarray) -> list[np.ndarray]:
-        icnn = self.model.dynamics.icnn.double()
-        try:
-            x = torch.as_tensor(X, dtype=torch.float64)
-            jac = torch.func.vmap(torch.func.jacrev(icnn))(x)  # (N, n_z, n_z + n_u)
-        finally:
-            self.model.dynamics.icnn.float()
+        x = torch.as_tensor(X, dtype=torch.float64)
+        jac = torch.func.vmap(torch.func.jacrev(self._icnn64))(x)  # (N, n_z, n_z + n_u)
         return list(jac.detach().numpy())
 
     def _solve(self, problem) -> None:

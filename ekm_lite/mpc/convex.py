@@ -20,7 +20,7 @@ import torch
 from ekm_lite.models.base import LiftedModel
 from ekm_lite.mpc.base import Controller, casadi, limit_threads
 from ekm_lite.mpc.export import icnn_casadi, icnn_weights, mlp_casadi
-from ekm_lite.mpc.linear import lift, output_map
+from ekm_lite.mpc.linear import force_scaling, lift, output_map
 from ekm_lite.mpc.tasks import Q_V, Q_X, R_U
 
 
@@ -61,10 +61,7 @@ class ConvexMPC(Controller):
         self.model, self.horizon, self.velocity = model.eval(), horizon, velocity
         self.max_violation = max_violation
         N, n_z, n_u = horizon, model.config.n_z, model.config.n_u
-        lo, hi = (t.double().numpy() for t in (model.u_low, model.u_high))
-        if c_max > np.min(np.abs(np.r_[lo, hi])) + 1e-9:
-            raise ValueError(f"c_max {c_max} leaves the model's training box [{lo}, {hi}]")
-        self._a, self._c = 2 / (hi - lo), -(hi + lo) / (hi - lo)  # normalized = a u + c
+        self._a, self._c = force_scaling(model, c_max)  # normalized = a u + c
         C, d = output_map(model, velocity)
 
         # SX (scalar graphs) is fastest for small networks; MX keeps big ones as matrix ops

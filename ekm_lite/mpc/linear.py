@@ -121,6 +121,18 @@ def lift(model: LiftedModel, y_hist: np.ndarray, u_hist: np.ndarray) -> np.ndarr
     return z[0].double().numpy()
 
 
+def force_scaling(model: LiftedModel, c_max: float) -> tuple[np.ndarray, np.ndarray]:
+    """(a, c) with normalized control = a u + c for physical forces u of the model's box.
+
+    Raises:
+        ValueError: ``c_max`` leaves the box of controls the model was trained on.
+    """
+    lo, hi = (t.double().numpy() for t in (model.u_low, model.u_high))
+    if c_max > np.min(np.abs(np.r_[lo, hi])) + 1e-9:
+        raise ValueError(f"c_max {c_max} leaves the model's training box [{lo}, {hi}]")
+    return 2 / (hi - lo), -(hi + lo) / (hi - lo)
+
+
 def output_map(model: LiftedModel, velocity: str, dt: float = 0.1):
     """C, d of the outputs (x, v) the cost charges, as rows on the lifted state.
 
@@ -162,11 +174,7 @@ class KoopmanMPC(Controller):
             raise ValueError(f"KoopmanMPC needs a linear (koopman) model, got {model.kind!r}")
         super().__init__(target, c_max, history=model.history)
         self.model, self.horizon, self.velocity = model.eval(), horizon, velocity
-        lo, hi = (t.double().numpy() for t in (model.u_low, model.u_high))
-        if c_max > np.min(np.abs(np.r_[lo, hi])) + 1e-9:
-            raise ValueError(f"c_max {c_max} leaves the model's training box [{lo}, {hi}]")
-        # physical force u -> normalized a u + c
-        a, c = 2 / (hi - lo), -(hi + lo) / (hi - lo)
+        a, c = force_scaling(model, c_max)  # physical force u -> normalized a u + c
         A = model.A.weight.double().detach().numpy()
         Bn = model.B.weight.double().detach().numpy()
         b = model.B.bias.double().detach().numpy() + Bn @ c
