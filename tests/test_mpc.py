@@ -194,6 +194,46 @@ def test_koopman_controller_answers_within_the_bound(velocity):
         make_controller("koopman", model=_small("convex"))
 
 
+@pytest.mark.parametrize("velocity", ["head", "difference"])
+def test_direct_qp_solvers_agree_with_the_cvxpy_program(velocity):
+    from ekm_lite.mpc.linear import lift
+
+    ctrls = {(solver, direct): make_controller("koopman", target=1.0, c_max=1.0, horizon=30,
+                                               velocity=velocity, solver=solver, direct=direct)
+             for solver, direct in [("CLARABEL", False), ("OSQP", True), ("CLARABEL", True)]}
+    reference = ctrls[("CLARABEL", False)]
+    rng = np.random.default_rng(0)
+    for _ in range(3):  # histories around the left well: the bound is active on some steps
+        y = -1 + 0.3 * rng.normal(size=(3, 1))
+        u = rng.uniform(-1, 1, size=(2, 1))
+        z0 = lift(reference.model, y, u)
+        U_ref = reference._qp.solve(z0)
+        assert np.isclose(np.abs(U_ref), 1.0, atol=1e-6).any()
+        for ctrl in ctrls.values():
+            U = ctrl._qp.solve(z0)
+            assert np.abs(U).max() <= 1.0 + 1e-9
+            # the same optimum: costs agree to solver tolerance (cvxpy's conic form of the
+            # program is the least accurate of the three), forces closely
+            assert _qp_cost(ctrl._qp, z0, U) == pytest.approx(_qp_cost(ctrl._qp, z0, U_ref),
+                                                              rel=1e-7)
+            np.testing.assert_allclose(U, U_ref, atol=1e-3)
+            outputs = ctrl._qp.outputs(z0, U_ref)  # the condensed map vs stepping the model
+            np.testing.assert_allclose(outputs[:, 0], _step_outputs(ctrl, z0, U_ref), atol=1e-9)
+
+
+def _qp_cost(qp, z0, U):
+    residual = qp._M @ U.ravel() + qp.residual_offset(z0)
+    return residual @ residual + qp._r * np.sum(U**2)
+
+
+def _step_outputs(ctrl, z0, U):
+    z, x = z0, []
+    for u in U:
+        z = ctrl.A @ z + ctrl.B @ u + ctrl.b
+        x.append((ctrl._qp.C @ z + ctrl._qp.d)[0])
+    return np.array(x)
+
+
 def test_a_bound_outside_the_training_box_is_refused():
     from ekm_lite.mpc.ccp import ConvexPrograms
 

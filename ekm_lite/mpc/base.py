@@ -9,6 +9,7 @@ back to the next force of their previous plan and say so in :attr:`Controller.st
 from __future__ import annotations
 
 import contextlib
+import functools
 import importlib
 
 import numpy as np
@@ -35,6 +36,12 @@ def cvxpy():
     return _optional("cvxpy")
 
 
+@functools.cache
+def _threadpools():
+    """threadpoolctl's view of the loaded BLAS / OpenMP libraries, found once (about 5 ms)."""
+    return _optional("threadpoolctl").ThreadpoolController()
+
+
 @contextlib.contextmanager
 def limit_threads(n: int = 1):
     """Run a solve on ``n`` BLAS / OpenMP / torch threads, whatever the caller set.
@@ -42,11 +49,10 @@ def limit_threads(n: int = 1):
     On a 2-core machine, multithreaded BLAS slowed small solves several times over, so every
     controller times itself under the same limit.
     """
-    threadpoolctl = _optional("threadpoolctl")
     before = torch.get_num_threads()
     torch.set_num_threads(n)
     try:
-        with threadpoolctl.threadpool_limits(n):
+        with _threadpools().limit(limits=n):
             yield
     finally:
         torch.set_num_threads(before)

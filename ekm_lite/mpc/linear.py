@@ -14,12 +14,19 @@ import numpy as np
 import torch
 
 from ekm_lite.models.base import LiftedModel
-from ekm_lite.mpc.base import Controller, cvxpy, limit_threads
+from ekm_lite.mpc.base import Controller, _optional, cvxpy, limit_threads
 from ekm_lite.mpc.tasks import Q_V, Q_X, R_U
 
 
 class LinearMPC:
     """min sum_k |W (y_k - r)|^2 + R |u_k|^2 (+ z_N' P z_N) over |u_k| <= u_max, linear model.
+
+    The cost is a sum of squares of residuals affine in the stacked forces u = vec(U),
+    ``M u + m(z0)``, with M constant and m(z0) the residuals of the free response, so the
+    program is the box-constrained QP  min u' (M'M + R I) u + 2 m' M u. It is written once in
+    cvxpy with m as a DPP ``Parameter`` (``problem``, the readable definition, solved when
+    ``direct=False``); by default each step hands the same matrices straight to OSQP, set up
+    once and warm started, which skips cvxpy's per-solve canonicalization (about 8 ms here).
 
     Args:
         A, B, b: lifted dynamics z' = A z + B u + b, shapes (n, n), (n, m), (n,).
@@ -30,26 +37,28 @@ class LinearMPC:
         u_max: force bound (a scalar or (m,)).
         horizon: N.
         terminal: optional (n, n) PSD matrix P of a terminal cost z_N' P z_N.
-        solver: a cvxpy QP solver name ("CLARABEL", "OSQP").
+        solver: "OSQP" or "CLARABEL" (a cvxpy solver name when ``direct=False``).
+        direct: solve with OSQP on the condensed matrices (True) or through cvxpy (False).
 
     Example:
         >>> mpc = LinearMPC(np.eye(1), np.ones((1, 1)), np.zeros(1), np.eye(1), np.zeros(1),
         ...                 weights=np.ones(1), reference=np.ones(1), r_weight=0.01,
         ...                 u_max=0.5, horizon=5)
         >>> U = mpc.solve(np.zeros(1))
-        >>> float(U[0, 0])   # push as hard as allowed towards the reference
+        >>> round(float(U[0, 0]), 6)   # push as hard as allowed towards the reference
         0.5
     """
 
     def __init__(self, A, B, b, C, d, weights, reference, r_weight: float, u_max,
-                 horizon: int, terminal=None, solver: str = "CLARABEL"):
-        cp = cvxpy()
+                 horizon: int, terminal=None, solver: str = "OSQP", direct: bool = True):
         A, B, C = (np.asarray(M, dtype=float) for M in (A, B, C))
         b, d = np.asarray(b, float), np.asarray(d, float)
         n, m, p, N = A.shape[0], B.shape[1], C.shape[0], horizon
         if A.shape != (n, n) or B.shape[0] != n or b.shape != (n,) or C.shape[1] != n:
             raise ValueError(f"inconsistent shapes: A {A.shape}, B {B.shape}, b {b.shape}, "
                              f"C {C.shape}")
+        if solver not in ("OSQP", "CLARABEL"):
+            raise ValueError(f"solver must be 'OSQP' or 'CLARABEL', got {solver!r}")
         self.A, self.B, self.b, self.C, self.d, self.N = A, B, b, C, d, N
         # powers A^k, k = 0..N, and the Markov parameters C A^(k-1-j) B
         powers = [np.eye(n)]
@@ -66,28 +75,49 @@ class LinearMPC:
         # the constant drift of b: sum_{j<k} A^j b
         drift = np.cumsum(np.concatenate([np.zeros((1, n)), self._powers[:-1] @ b]), 0)
         self._drift = drift  # (N+1, n): drift[k] = sum_{j<k} A^j b
+        self._G = G.reshape(N * p, N * m)
+        self._w = np.sqrt(np.asarray(weights, float))  # (p,)
+        self._reference = np.asarray(reference, float)
+        self._L = None
+        M = (self._G.reshape(N, p, N * m) * self._w[None, :, None]).reshape(N * p, N * m)
+        if terminal is not None:  # z_N' P z_N = |L' z_N|^2
+            self._L = np.linalg.cholesky(np.asarray(terminal, float) + 1e-12 * np.eye(n))
+            M = np.vstack([M, self._L.T @ Gz.reshape(n, N * m)])
+        self._setup(M, r_weight, np.broadcast_to(np.asarray(u_max, float), (m,)), solver,
+                    direct)
+
+    def _setup(self, M: np.ndarray, r_weight: float, u_max: np.ndarray, solver: str,
+               direct: bool) -> None:
+        """Build the cvxpy program and the direct solver for residuals M u + m(z0)."""
+        cp = cvxpy()
+        N, m = self.N, u_max.shape[0]
+        self._M, self._r = M, r_weight
         self.U = cp.Variable((N, m))
-        self.free = cp.Parameter((N, p))  # outputs at 1..N under zero force
+        self.offset = cp.Parameter(M.shape[0])  # m(z0), the free response's residuals
         u_flat = cp.vec(self.U, order="C")
-        Y = self.free + cp.reshape(G.reshape(N * p, N * m) @ u_flat, (N, p), order="C")
-        w = np.sqrt(np.asarray(weights, float))
-        cost = cp.sum_squares(cp.multiply(Y - np.asarray(reference, float)[None], w[None]))
-        cost += r_weight * cp.sum_squares(self.U)
-        if terminal is not None:
-            self.free_z = cp.Parameter(n)
-            L = np.linalg.cholesky(np.asarray(terminal, float) + 1e-12 * np.eye(n))
-            cost += cp.sum_squares(L.T @ (self.free_z + Gz.reshape(n, N * m) @ u_flat))
-        else:
-            self.free_z = None
-        self.problem = cp.Problem(cp.Minimize(cost), [cp.abs(self.U) <= u_max])
+        cost = cp.sum_squares(M @ u_flat + self.offset) + r_weight * cp.sum_squares(self.U)
+        self.problem = cp.Problem(cp.Minimize(cost), [cp.abs(self.U) <= u_max[None]])
         if not self.problem.is_dpp():  # pragma: no cover - a construction error
             raise RuntimeError("the condensed QP is not DPP")
-        self.solver = solver
+        self.solver, self.direct = solver, direct
+        self._osqp = None
+        if direct:
+            import scipy.sparse as sparse
+
+            hessian = 2 * (M.T @ M + r_weight * np.eye(N * m))
+            self._hessian = sparse.csc_matrix(np.triu(hessian))
+            self._bound = np.tile(u_max, N)
 
     def free_response(self, z0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Outputs (N, p) at steps 1..N and z_N under zero force from z0."""
         z = self._powers[1:] @ z0 + self._drift[1:]  # (N, n)
         return z @ self.C.T + self.d, z[-1]
+
+    def residual_offset(self, z0: np.ndarray) -> np.ndarray:
+        """m(z0): the cost's residuals under zero force."""
+        free, z_N = self.free_response(z0)
+        r = ((free - self._reference[None]) * self._w[None]).ravel()
+        return r if self._L is None else np.r_[r, self._L.T @ z_N]
 
     def solve(self, z0: np.ndarray) -> np.ndarray:
         """The optimal forces (N, m) from lifted state z0.
@@ -95,22 +125,51 @@ class LinearMPC:
         Raises:
             RuntimeError: the solver did not return an optimal solution.
         """
-        free, z_N = self.free_response(np.asarray(z0, float))
-        self.free.value = free
-        if self.free_z is not None:
-            self.free_z.value = z_N
-        self.problem.solve(solver=self.solver)
-        if self.problem.status not in ("optimal", "optimal_inaccurate") or self.U.value is None:
-            raise RuntimeError(f"QP solve failed: {self.problem.status}")
-        return np.asarray(self.U.value)
+        offset = self.residual_offset(np.asarray(z0, float))
+        N, m = self.U.shape
+        if not self.direct:
+            self.offset.value = offset
+            self.problem.solve(solver=self.solver)
+            if self.problem.status not in ("optimal", "optimal_inaccurate") or (
+                    self.U.value is None):
+                raise RuntimeError(f"QP solve failed: {self.problem.status}")
+            return np.asarray(self.U.value)
+        q = 2 * self._M.T @ offset
+        if self.solver == "CLARABEL":
+            return self._clarabel(q).reshape(N, m)
+        if self._osqp is None:  # set up once; later solves update q and warm start
+            import scipy.sparse as sparse
+
+            osqp = _optional("osqp")
+            self._osqp = osqp.OSQP()
+            self._osqp.setup(self._hessian, q, sparse.eye(N * m, format="csc"), -self._bound,
+                             self._bound, verbose=False, eps_abs=1e-8, eps_rel=1e-8,
+                             polishing=True, max_iter=20000)
+        else:
+            self._osqp.update(q=q)
+        result = self._osqp.solve()
+        if result.info.status not in ("solved", "solved inaccurate") or result.x is None:
+            raise RuntimeError(f"QP solve failed: OSQP {result.info.status}")
+        return np.clip(result.x, -self._bound, self._bound).reshape(N, m)
+
+    def _clarabel(self, q: np.ndarray) -> np.ndarray:
+        import scipy.sparse as sparse
+
+        clarabel = _optional("clarabel")
+        n = q.shape[0]
+        settings = clarabel.DefaultSettings()
+        settings.verbose = False
+        A = sparse.vstack([sparse.eye(n), -sparse.eye(n)]).tocsc()
+        sol = clarabel.DefaultSolver(self._hessian, q, A, np.r_[self._bound, self._bound],
+                                     [clarabel.NonnegativeConeT(2 * n)], settings).solve()
+        if str(sol.status) not in ("Solved", "AlmostSolved"):
+            raise RuntimeError(f"QP solve failed: Clarabel {sol.status}")
+        return np.asarray(sol.x)
 
     def outputs(self, z0: np.ndarray, U: np.ndarray) -> np.ndarray:
         """Predicted outputs (N, p) at steps 1..N under forces U (N, m)."""
-        z, out = np.asarray(z0, float), []
-        for u in U:
-            z = self.A @ z + self.B @ u + self.b
-            out.append(self.C @ z + self.d)
-        return np.array(out)
+        free, _ = self.free_response(np.asarray(z0, float))
+        return free + (self._G @ np.asarray(U, float).ravel()).reshape(free.shape)
 
 
 def lift(model: LiftedModel, y_hist: np.ndarray, u_hist: np.ndarray) -> np.ndarray:
@@ -163,13 +222,15 @@ class KoopmanMPC(Controller):
         target, c_max: the task.
         horizon: N.
         velocity: "head" (the model's v) or "difference" (differences of predicted x).
-        solver: a cvxpy QP solver ("CLARABEL" or "OSQP").
+        solver: "OSQP" or "CLARABEL".
+        direct: call the solver on the condensed matrices (fast) instead of through cvxpy.
     """
 
     kind = "koopman"
 
     def __init__(self, model: LiftedModel, target: float = 1.0, c_max: float = 1.0,
-                 horizon: int = 60, velocity: str = "head", solver: str = "CLARABEL"):
+                 horizon: int = 60, velocity: str = "head", solver: str = "OSQP",
+                 direct: bool = True):
         if model.kind != "koopman":
             raise ValueError(f"KoopmanMPC needs a linear (koopman) model, got {model.kind!r}")
         super().__init__(target, c_max, history=model.history)
@@ -182,10 +243,11 @@ class KoopmanMPC(Controller):
         C, d = output_map(model, velocity)
         weights, reference = np.array([Q_X, Q_V]), np.array([target, 0.0])
         if velocity == "difference":  # C holds only the position row
-            self._qp = _DifferenceQP(A, B, b, C, d, target, c_max, horizon, solver=solver)
+            self._qp = _DifferenceQP(A, B, b, C, d, target, c_max, horizon, solver=solver,
+                                     direct=direct)
         else:
             self._qp = LinearMPC(A, B, b, C, d, weights, reference, R_U, c_max, horizon,
-                                 solver=solver)
+                                 solver=solver, direct=direct)
         self.A, self.B, self.b = A, B, b
 
     def solve(self, y_hist: np.ndarray, u_hist: np.ndarray) -> float:
@@ -207,22 +269,18 @@ class _DifferenceQP(LinearMPC):
     """The condensed QP with v_k = (x_k - x_{k-1}) / dt of predicted positions."""
 
     def __init__(self, A, B, b, C, d, target: float, c_max: float, horizon: int,
-                 dt: float = 0.1, solver: str = "CLARABEL"):
-        cp = cvxpy()
+                 dt: float = 0.1, solver: str = "OSQP", direct: bool = True):
         super().__init__(A, B, b, C, d, np.ones(1), np.array([target]), R_U, c_max, horizon,
-                         solver=solver)
+                         solver=solver, direct=direct)
         N = horizon
-        G = np.zeros((N, N))
-        for k in range(N):
-            for j in range(k + 1):
-                G[k, j] = (C @ self._powers[k - j] @ B)[0, 0]
-        self.x_last = cp.Parameter()  # the current position x_0
-        X = self.free[:, 0] + G @ self.U[:, 0]
-        V = (X - cp.hstack([cp.reshape(self.x_last, (1,), order="C"), X[:-1]])) / dt
-        cost = Q_X * cp.sum_squares(X - target) + Q_V * cp.sum_squares(V)
-        cost += R_U * cp.sum_squares(self.U)
-        self.problem = cp.Problem(cp.Minimize(cost), [cp.abs(self.U) <= c_max])
+        self._D = (np.eye(N) - np.eye(N, k=-1)) / dt  # X -> velocities, x_0 enters separately
+        self._target, self._dt = target, dt
+        M = np.vstack([np.sqrt(Q_X) * self._G, np.sqrt(Q_V) * self._D @ self._G])
+        self._setup(M, R_U, np.array([c_max]), solver, direct)
 
-    def solve(self, z0: np.ndarray) -> np.ndarray:
-        self.x_last.value = float((self.C @ z0 + self.d)[0])
-        return super().solve(z0)
+    def residual_offset(self, z0: np.ndarray) -> np.ndarray:
+        free = self.free_response(z0)[0][:, 0]  # (N,) positions under zero force
+        x_now = float((self.C @ z0 + self.d)[0])
+        vel = self._D @ free
+        vel[0] -= x_now / self._dt  # v_1 = (x_1 - x_0) / dt
+        return np.r_[np.sqrt(Q_X) * (free - self._target), np.sqrt(Q_V) * vel]

@@ -1,0 +1,134 @@
+"""Batched values, Jacobians and weighted Hessians of the networks an MPC step differentiates.
+
+Both networks the ICNN controllers differentiate, the ICNN g(z, v) and the control map's
+decoder, are *affine-elementwise* graphs: every hidden layer applies an elementwise activation
+to an affine function of the input x and of all earlier hidden layers, and the output is affine
+in them. For such a graph the Hessian of a weighted output w . y has a closed form. With
+P_l = d pre_l / dx the Jacobian of layer l's pre-activation and delta_l = d(w . y) / d s_l the
+adjoint of its activations,
+
+    d^2 (w . y) / dx^2 = sum_l P_l^T diag(delta_l * act''(pre_l)) P_l,
+
+because every other node is affine (Pearlmutter 1994 and the Gauss-Newton literature use the
+same decomposition). One forward pass gives y and the P_l (forward mode), one backward pass the
+adjoints, so the Jacobians and Hessians of a whole horizon come from a few batched products:
+tens of times faster here than CasADi's virtual machine or ``torch.func.hessian``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ekm_lite.nets.icnn import ICNN
+from ekm_lite.nets.mlp import ResidualMLP
+
+
+def _sigmoid(s: np.ndarray) -> np.ndarray:
+    return 0.5 * (1.0 + np.tanh(0.5 * s))  # overflow-free
+
+
+def _softplus(s):
+    e = _sigmoid(s)
+    return np.logaddexp(0.0, s), e, e * (1 - e)
+
+
+def _relu(s):
+    return np.maximum(s, 0.0), (s > 0).astype(s.dtype), np.zeros_like(s)
+
+
+def _silu(s):
+    e = _sigmoid(s)
+    return s * e, e * (1 + s * (1 - e)), e * (1 - e) * (2 + s * (1 - 2 * e))
+
+
+# activation -> (act, act', act'') of a pre-activation array
+ACTIVATIONS = {"softplus": _softplus, "relu": _relu, "silu": _silu}
+
+
+@dataclass(frozen=True)
+class AffineNet:
+    """A network whose layer l computes s_l = act(A_l [x, s_1, .., s_{l-1}] + b_l).
+
+    Attributes:
+        layers: (A_l, b_l) per hidden layer; A_l has n_in + sum of earlier widths columns.
+        out: (A, b) of the output y = A [x, s_1, .., s_L] + b.
+        activation: a key of :data:`ACTIVATIONS`.
+    """
+
+    layers: tuple
+    out: tuple
+    activation: str
+
+    @classmethod
+    def from_icnn(cls, icnn: ICNN) -> AffineNet:
+        """The ICNN's graph in float64 (hidden-to-hidden weights made non-negative)."""
+        W = [(_np(layer.weight), _np(layer.bias)) for layer in icnn.W]
+        layers = [W[0]]
+        for (Wk, bk), raw in zip(W[1:], icnn.U, strict=True):  # U_k reads s_1..s_{k+1}
+            layers.append((np.hstack([Wk, _np(icnn.positive(raw))]), bk))
+        out = (np.hstack([_np(icnn.W_out.weight), _np(icnn.positive(icnn.U_out))]),
+               _np(icnn.W_out.bias))
+        return cls(tuple(layers), out, icnn.activation)
+
+    @classmethod
+    def from_residual_mlp(cls, net: ResidualMLP) -> AffineNet:
+        """A SiLU ResidualMLP, h_l = h_0 + sum_{j<l} s_j with h_0 = W_in x + b_in, in float64."""
+        W_in, b_in = _np(net.inp.weight), _np(net.inp.bias)
+        layers = []
+        for k, layer in enumerate(net.layers):
+            W, b = _np(layer.weight), _np(layer.bias)
+            layers.append((np.hstack([W @ W_in] + [W] * k), W @ b_in + b))
+        W_out, b_out = _np(net.out.weight), _np(net.out.bias)
+        out = (np.hstack([W_out @ W_in] + [W_out] * len(net.layers)), W_out @ b_in + b_out)
+        return cls(tuple(layers), out, "silu")
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """y (B, n_out) of inputs x (B, n_in)."""
+        act = ACTIVATIONS[self.activation]
+        acts = x
+        for A, b in self.layers:
+            acts = np.concatenate([acts, act(acts @ A.T + b)[0]], -1)
+        A, b = self.out
+        return acts @ A.T + b
+
+    def derivatives(self, x: np.ndarray, weights: np.ndarray | None = None):
+        """Values, Jacobians and (optionally) the Hessian of a weighted output.
+
+        Args:
+            x: (B, n_in) inputs.
+            weights: (B, n_out) output weights w; None skips the Hessian.
+
+        Returns:
+            y (B, n_out), dy/dx (B, n_out, n_in), and d^2 (w . y)/dx^2 (B, n_in, n_in) or None.
+        """
+        act = ACTIVATIONS[self.activation]
+        B, n_in = x.shape
+        acts = x  # (B, k): [x, s_1, ..] so far
+        jac = np.broadcast_to(np.eye(n_in), (B, n_in, n_in))  # d acts / dx: (B, k, n_in)
+        saved = []
+        for A, b in self.layers:
+            pre = acts @ A.T + b  # (B, w)
+            P = np.einsum("wk,bki->bwi", A, jac)  # d pre / dx: (B, w, n_in)
+            s, d1, d2 = act(pre)
+            saved.append((P, d1, d2, acts.shape[1]))
+            acts = np.concatenate([acts, s], -1)
+            jac = np.concatenate([jac, d1[..., None] * P], 1)
+        A_out, b_out = self.out
+        y = acts @ A_out.T + b_out  # (B, n_out)
+        J = np.einsum("ok,bki->boi", A_out, jac)  # (B, n_out, n_in)
+        if weights is None:
+            return y, J, None
+        adjoint = weights @ A_out  # d(w . y) / d acts: (B, k)
+        H = np.zeros((B, n_in, n_in))
+        for (P, d1, d2, offset), (A, _) in zip(reversed(saved), reversed(self.layers),
+                                               strict=True):
+            delta = adjoint[:, offset:offset + P.shape[1]]  # adjoint of s_l: (B, w)
+            H += np.einsum("bwi,bw,bwj->bij", P, delta * d2, P)
+            adjoint = adjoint[:, :offset] + (delta * d1) @ A  # through pre_l to earlier acts
+        return y, J, H
+
+
+def _np(t) -> np.ndarray:
+    return t.detach().double().cpu().numpy()
