@@ -136,16 +136,49 @@ def _small(kind):
     return model.eval()
 
 
-@pytest.mark.parametrize("kind", ["convex", "extended"])
-def test_block_derivatives_agree_with_casadi(kind):
+@pytest.mark.parametrize("kind, velocity", [("convex", "head"), ("extended", "head"),
+                                            ("extended", "difference")])
+def test_numpy_program_gives_the_plans_of_casadi_derivatives(kind, velocity):
     model, plans = _small(kind), []
-    for derivatives in ("blocks", "casadi"):
+    for derivatives in ("numpy", "casadi"):
         ctrl = ConvexMPC(model, 1.0, 1.0, horizon=12, derivatives=derivatives,
-                         ipopt={"ipopt.tol": 1e-10})
+                         velocity=velocity, ipopt={"ipopt.tol": 1e-10})
         ctrl(np.full((3, 1), -0.5), np.zeros((2, 1)))
         assert ctrl.status == "solved"
         plans.append(ctrl.plan)
     np.testing.assert_allclose(plans[0]["forces"], plans[1]["forces"], atol=1e-7)
+
+
+@pytest.mark.parametrize("kind, velocity", [("convex", "difference"), ("extended", "head")])
+def test_numpy_program_derivatives_match_finite_differences(kind, velocity):
+    ctrl = ConvexMPC(_small(kind), 1.0, 1.0, horizon=4, velocity=velocity)
+    program = ctrl._program
+    rng = np.random.default_rng(0)
+    w, z0 = 0.3 * rng.normal(size=program.n_w), 0.3 * rng.normal(size=program.n_z)
+    lam, sigma, h = rng.normal(size=program.n_g), 0.7, 1e-6
+
+    def dense(values, pattern):
+        n_rows, n_cols, colind, rows = pattern
+        M = np.zeros((n_rows, n_cols))
+        for j in range(n_cols):
+            M[rows[colind[j]:colind[j + 1]], j] = values[colind[j]:colind[j + 1]]
+        return M
+
+    def lagrangian_gradient(x):
+        J = dense(program.constraint_jacobian(x, z0), program.jacobian_sparsity)
+        return sigma * program.cost_gradient(x, z0) + J.T @ lam
+
+    eye = np.eye(program.n_w)
+    fd_grad = [(program.cost(w + h * e, z0) - program.cost(w - h * e, z0)) / (2 * h) for e in eye]
+    fd_jac = [(program.constraints(w + h * e, z0) - program.constraints(w - h * e, z0)) / (2 * h)
+              for e in eye]
+    fd_hess = [(lagrangian_gradient(w + h * e) - lagrangian_gradient(w - h * e)) / (2 * h)
+               for e in eye]
+    np.testing.assert_allclose(program.cost_gradient(w, z0), fd_grad, atol=1e-6)
+    J = dense(program.constraint_jacobian(w, z0), program.jacobian_sparsity)
+    np.testing.assert_allclose(J, np.array(fd_jac).T, atol=1e-6)
+    H = dense(program.lagrangian_hessian(w, z0, sigma, lam), program.hessian_sparsity)
+    np.testing.assert_allclose(np.triu(np.array(fd_hess)), H, atol=1e-5)  # upper triangle
 
 
 @pytest.mark.parametrize("kind", ["convex", "extended"])

@@ -93,6 +93,35 @@ class AffineNet:
         A, b = self.out
         return acts @ A.T + b
 
+    def linearize(self, x: np.ndarray) -> Linearization:
+        """Values and Jacobians of a batch x (B, n_in), with what a Hessian needs later."""
+        act = ACTIVATIONS[self.activation]
+        B, n_in = x.shape
+        acts = x  # (B, k): [x, s_1, ..] so far
+        jac = np.tile(np.eye(n_in), (B, 1, 1))  # d acts / dx: (B, k, n_in)
+        saved = []
+        for A, b in self.layers:
+            pre = acts @ A.T + b  # (B, w)
+            P = A @ jac  # d pre / dx: (B, w, n_in)
+            s, d1, d2 = act(pre)
+            saved.append((P, d1, d2, acts.shape[1]))
+            acts = np.concatenate([acts, s], -1)
+            jac = np.concatenate([jac, d1[..., None] * P], 1)
+        A_out, b_out = self.out
+        return Linearization(acts @ A_out.T + b_out, A_out @ jac, tuple(saved))
+
+    def hessian(self, lin: Linearization, weights: np.ndarray) -> np.ndarray:
+        """d^2 (w . y) / dx^2 (B, n_in, n_in) at a linearization, for weights (B, n_out)."""
+        adjoint = weights @ self.out[0]  # d(w . y) / d acts: (B, k)
+        B, _, n_in = lin.jacobian.shape
+        H = np.zeros((B, n_in, n_in))
+        for (P, d1, d2, offset), (A, _) in zip(reversed(lin.saved), reversed(self.layers),
+                                               strict=True):
+            delta = adjoint[:, offset:offset + P.shape[1]]  # adjoint of s_l: (B, w)
+            H += P.transpose(0, 2, 1) @ ((delta * d2)[..., None] * P)  # P^T diag(.) P
+            adjoint = adjoint[:, :offset] + (delta * d1) @ A  # through pre_l to earlier acts
+        return H
+
     def derivatives(self, x: np.ndarray, weights: np.ndarray | None = None):
         """Values, Jacobians and (optionally) the Hessian of a weighted output.
 
@@ -103,31 +132,24 @@ class AffineNet:
         Returns:
             y (B, n_out), dy/dx (B, n_out, n_in), and d^2 (w . y)/dx^2 (B, n_in, n_in) or None.
         """
-        act = ACTIVATIONS[self.activation]
-        B, n_in = x.shape
-        acts = x  # (B, k): [x, s_1, ..] so far
-        jac = np.broadcast_to(np.eye(n_in), (B, n_in, n_in))  # d acts / dx: (B, k, n_in)
-        saved = []
-        for A, b in self.layers:
-            pre = acts @ A.T + b  # (B, w)
-            P = np.einsum("wk,bki->bwi", A, jac)  # d pre / dx: (B, w, n_in)
-            s, d1, d2 = act(pre)
-            saved.append((P, d1, d2, acts.shape[1]))
-            acts = np.concatenate([acts, s], -1)
-            jac = np.concatenate([jac, d1[..., None] * P], 1)
-        A_out, b_out = self.out
-        y = acts @ A_out.T + b_out  # (B, n_out)
-        J = np.einsum("ok,bki->boi", A_out, jac)  # (B, n_out, n_in)
-        if weights is None:
-            return y, J, None
-        adjoint = weights @ A_out  # d(w . y) / d acts: (B, k)
-        H = np.zeros((B, n_in, n_in))
-        for (P, d1, d2, offset), (A, _) in zip(reversed(saved), reversed(self.layers),
-                                               strict=True):
-            delta = adjoint[:, offset:offset + P.shape[1]]  # adjoint of s_l: (B, w)
-            H += np.einsum("bwi,bw,bwj->bij", P, delta * d2, P)
-            adjoint = adjoint[:, :offset] + (delta * d1) @ A  # through pre_l to earlier acts
-        return y, J, H
+        lin = self.linearize(x)
+        H = None if weights is None else self.hessian(lin, weights)
+        return lin.value, lin.jacobian, H
+
+
+@dataclass(frozen=True)
+class Linearization:
+    """An :class:`AffineNet` at a batch of inputs.
+
+    Attributes:
+        value: y (B, n_out).
+        jacobian: dy/dx (B, n_out, n_in).
+        saved: per layer, (d pre/dx, act', act'', offset of the layer's input), for Hessians.
+    """
+
+    value: np.ndarray
+    jacobian: np.ndarray
+    saved: tuple
 
 
 def _np(t) -> np.ndarray:
