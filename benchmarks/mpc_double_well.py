@@ -3,6 +3,7 @@
     python benchmarks/mpc_double_well.py                       # all kinds, all five tasks
     python benchmarks/mpc_double_well.py --kinds nmpc koopman --tasks A B
     python benchmarks/mpc_double_well.py --json build/mpc.json  # also store rows + trajectories
+    python benchmarks/mpc_double_well.py --velocity head difference  # both velocity choices
 
 For each controller and task: success (at rest at the target on the last 10 steps), the
 closed-loop cost and its ratio to the NMPC reference, the arrival step, and the solve time per
@@ -33,38 +34,46 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=None, help="shorter closed loops")
     parser.add_argument("--horizon", type=int, nargs="*", default=[],
                         metavar="KIND=N", help="horizon per kind, e.g. extended=40")
+    parser.add_argument("--velocity", nargs="+", default=["head"], choices=["head", "difference"],
+                        help="how the learned controllers get the velocity the cost charges")
     parser.add_argument("--json", type=Path, help="also store the rows here")
     args = parser.parse_args()
     horizons = {kv.split("=")[0]: int(kv.split("=")[1]) for kv in args.horizon}
 
     header = ("| controller | task | success | cost | / NMPC | arrival | solve ms median / p95 /"
-              " max | clipped | fallbacks |")
-    print(header + "\n|---|---|---|---|---|---|---|---|---|", flush=True)
+              " max | clipped | fallbacks | unconverged |")
+    print(header + "\n|---|---|---|---|---|---|---|---|---|---|", flush=True)
     rows, reference = [], {}
     for name in args.tasks:
         task = TASKS[name]
-        for kind in args.kinds:
+        for kind, velocity in [(k, v) for k in args.kinds
+                               for v in (args.velocity if k != "nmpc" else [None])]:
             options = {"horizon": horizons[kind]} if kind in horizons else {}
+            if velocity is not None:
+                options["velocity"] = velocity
             ctrl = make_controller(kind, task.target, task.c_max, **options)
             result = run_closed_loop(ctrl, task, steps=args.steps)
             if kind == "nmpc":
                 reference[name] = result.cost
             ms = 1e3 * result.solve_times
             ratio = result.cost / reference[name] if name in reference else float("nan")
-            row = {"kind": kind, "task": name, "success": result.success,
+            row = {"kind": kind, "velocity": velocity, "task": name, "success": result.success,
                    "cost": result.cost, "ratio": ratio, "arrival": result.arrival,
                    "ms_median": float(np.median(ms)), "ms_p95": float(np.percentile(ms, 95)),
                    "ms_max": float(ms.max()), "clipped": result.clipped,
-                   "fallbacks": ctrl.fallbacks, "horizon": getattr(ctrl, "horizon", None),
+                   "fallbacks": ctrl.fallbacks,
+                   "unconverged": getattr(ctrl, "unconverged", 0),
+                   "horizon": getattr(ctrl, "horizon", None),
                    "positions": result.states[:, 0].round(6).tolist(),
                    "velocities": result.states[:, 1].round(6).tolist(),
                    "forces": result.forces.round(6).tolist()}
             rows.append(row)
-            print(f"| {kind} (N {row['horizon']}) | {task.name} | "
+            label = f"{kind} (N {row['horizon']}{', v diff' if velocity == 'difference' else ''})"
+            print(f"| {label} | {task.name} | "
                   f"{'yes' if result.success else 'no'} | {result.cost:.2f} | {ratio:.3f} | "
                   f"{result.arrival if result.arrival is not None else '-'} | "
                   f"{row['ms_median']:.1f} / {row['ms_p95']:.1f} / {row['ms_max']:.0f} | "
-                  f"{result.clipped} | {ctrl.fallbacks} |", flush=True)
+                  f"{result.clipped} | {ctrl.fallbacks} | {row['unconverged']} |", flush=True)
     if args.json:
         record = {"rows": rows, "command": "python " + " ".join(map(shlex.quote, sys.argv)),
                   "hardware": f"{platform.machine()}, {os.cpu_count()} cores"}

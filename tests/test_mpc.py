@@ -217,6 +217,22 @@ def test_ccp_final_iterate_is_feasible_and_its_cost_is_honest():
     assert relaxed.program_cost <= plan.cost + 1e-6 and relaxed.slack.min() > -1e-6
 
 
+def test_relaxation_is_tight_for_a_monotone_cost_and_monotone_dynamics():
+    from ekm_lite.mpc.ccp import ConvexPrograms, monotone_copy
+    from ekm_lite.mpc.derivatives import AffineNet
+
+    model = monotone_copy(_small("convex"))
+    g = AffineNet.from_icnn(model.dynamics.icnn)
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(50, 9))
+    J = g.linearize(x).jacobian[:, :, :8]  # dg/dz: non-negative and contracting
+    assert J.min() >= 0 and np.abs(J).sum(2).max() <= 0.9 + 1e-9
+    programs = ConvexPrograms(model, 1.0, 1.0, horizon=6, state_weights=np.ones(8))
+    plan = programs.relaxation(rng.normal(size=8))
+    assert np.abs(plan.slack).max() < 1e-6  # the bound is attained: z_{k+1} = g
+    assert plan.cost == pytest.approx(plan.program_cost, rel=1e-6, abs=1e-6)
+
+
 @pytest.mark.parametrize("velocity", ["head", "difference"])
 def test_koopman_controller_answers_within_the_bound(velocity):
     ctrl = make_controller("koopman", target=1.0, c_max=1.0, velocity=velocity)

@@ -30,6 +30,7 @@ import torch
 
 from ekm_lite.models.base import LiftedModel
 from ekm_lite.mpc.base import Controller, cvxpy, limit_threads
+from ekm_lite.mpc.derivatives import AffineNet
 from ekm_lite.mpc.export import icnn_cvxpy, icnn_numpy, icnn_weights
 from ekm_lite.mpc.linear import force_scaling, lift, output_map
 from ekm_lite.mpc.tasks import Q_V, Q_X, R_U
@@ -66,6 +67,10 @@ class ConvexPrograms:
         model: a :class:`~ekm_lite.models.ConvexKoopmanModel`.
         target, c_max: the task.
         horizon: N.
+        state_weights: optional (n_z,) positive weights w: the cost becomes
+            sum_k w . z_k + R |u_k|^2 instead of the tracking cost. It is non-decreasing in
+            every lifted state, so with dynamics non-decreasing in z (:func:`monotone_copy`)
+            the relaxation is tight: the case where its optimum is the global one.
 
     Example:
         >>> programs = ConvexPrograms(load_pretrained("double_well_control", "convex"),
@@ -74,7 +79,8 @@ class ConvexPrograms:
         >>> plan.slack.max()   # how loose the relaxation is for this tracking cost  # +SKIP
     """
 
-    def __init__(self, model: LiftedModel, target: float, c_max: float, horizon: int = 20):
+    def __init__(self, model: LiftedModel, target: float, c_max: float, horizon: int = 20,
+                 state_weights: np.ndarray | None = None):
         if model.kind != "convex":
             raise ValueError(f"ConvexPrograms needs a convex model, got {model.kind!r}")
         cp = cvxpy()
@@ -83,7 +89,7 @@ class ConvexPrograms:
         self._a, self._c = force_scaling(model, c_max)  # normalized = a u + c
         self.C, self.d = output_map(model, "head")
         self.weights = icnn_weights(model.dynamics.icnn)
-        self._icnn64 = copy.deepcopy(model.dynamics.icnn).double()  # for the Jacobians
+        self._g = AffineNet.from_icnn(model.dynamics.icnn)  # float64, for the Jacobians
         self.z0 = cp.Parameter(n_z)
         self.Z, self.V = cp.Variable((N, n_z)), cp.Variable((N, n_u))
         self.S = cp.Variable((N, n_z), nonneg=True)
@@ -99,8 +105,15 @@ class ConvexPrograms:
                  + self.b[k] + self.S[k] for k in range(N)]
         box = [cp.abs((self.V - self._c) / self._a) <= c_max]
         Y = self.Z @ self.C.T + self.d  # (N, 2): x and v of every lifted state
-        cost = (Q_X * cp.sum_squares(Y[:, 0] - target) + Q_V * cp.sum_squares(Y[:, 1])
-                + R_U * cp.sum_squares((self.V - self._c) / self._a))
+        self.state_weights = None
+        if state_weights is not None:
+            self.state_weights = np.asarray(state_weights, float)
+            if self.state_weights.shape != (n_z,) or not np.all(self.state_weights > 0):
+                raise ValueError(f"state_weights must be ({n_z},) and positive")
+            state_cost = cp.sum(self.Z @ self.state_weights)
+        else:
+            state_cost = Q_X * cp.sum_squares(Y[:, 0] - target) + Q_V * cp.sum_squares(Y[:, 1])
+        cost = state_cost + R_U * cp.sum_squares((self.V - self._c) / self._a)
         self.cost = cost
         self._relaxed = cp.Problem(cp.Minimize(cost), above + box)
         self._ccp = cp.Problem(cp.Minimize(cost + self.tau * cp.sum(self.S)),
@@ -118,16 +131,16 @@ class ConvexPrograms:
         return np.array(out)
 
     def plan_cost(self, Z: np.ndarray, V: np.ndarray) -> float:
-        """The task cost of lifted states Z (N, n_z) and normalized controls V."""
+        """The program's cost of lifted states Z (N, n_z) and normalized controls V."""
         Y = Z @ self.C.T + self.d
         u = (V - self._c) / self._a
+        if self.state_weights is not None:
+            return float(np.sum(Z @ self.state_weights) + R_U * np.sum(u**2))
         return float(Q_X * np.sum((Y[:, 0] - self.target) ** 2) + Q_V * np.sum(Y[:, 1] ** 2)
                      + R_U * np.sum(u**2))
 
-    def _jacobians(self, X: np.ndarray) -> list[np.ndarray]:
-        x = torch.as_tensor(X, dtype=torch.float64)
-        jac = torch.func.vmap(torch.func.jacrev(self._icnn64))(x)  # (N, n_z, n_z + n_u)
-        return list(jac.detach().numpy())
+    def _jacobians(self, X: np.ndarray) -> np.ndarray:
+        return self._g.linearize(X).jacobian  # (N, n_z, n_z + n_u)
 
     def _solve(self, problem) -> None:
         with limit_threads():
@@ -183,6 +196,34 @@ class ConvexPrograms:
                 break
             last, tau = value, min(tau * growth, tau_max)
         return self._plan(z0, value, done)
+
+
+def monotone_copy(model: LiftedModel, contraction: float = 0.9) -> LiftedModel:
+    """A copy of a Convex Koopman model whose ICNN is non-decreasing in the lifted state.
+
+    The ICNN's hidden-to-hidden weights are already non-negative and softplus is increasing, so
+    making every weight that reads z non-negative (|W| on the z columns) makes each output
+    non-decreasing in each z coordinate. Those columns are then scaled so that dg/dz, a
+    non-negative matrix, has infinity norm at most ``contraction`` everywhere (a bound that
+    uses act' <= 1), so rollouts stay bounded. A teaching device for the tight relaxation, not
+    a trained model: its predictions are not the original's.
+    """
+    if model.kind != "convex":
+        raise ValueError(f"monotone_copy needs a convex model, got {model.kind!r}")
+    out = copy.deepcopy(model)
+    n_z = model.config.n_z
+    icnn = out.dynamics.icnn
+    with torch.no_grad():
+        for layer in [*icnn.W, icnn.W_out]:
+            layer.weight[:, :n_z] = layer.weight[:, :n_z].abs()
+        net = AffineNet.from_icnn(icnn)
+        bound = np.vstack([np.eye(n_z), np.zeros((net.layers[0][0].shape[1] - n_z, n_z))])
+        for A, _ in net.layers:  # |d acts / dz| <= bound, entrywise
+            bound = np.vstack([bound, np.abs(A) @ bound])
+        norm = np.abs(net.out[0] @ bound).sum(1).max()  # every term is linear in the z columns
+        for layer in [*icnn.W, icnn.W_out]:
+            layer.weight[:, :n_z] *= contraction / norm
+    return out.eval()
 
 
 class CCPMPC(Controller):

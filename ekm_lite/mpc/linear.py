@@ -143,8 +143,8 @@ class LinearMPC:
             osqp = _optional("osqp")
             self._osqp = osqp.OSQP()
             self._osqp.setup(self._hessian, q, sparse.eye(N * m, format="csc"), -self._bound,
-                             self._bound, verbose=False, eps_abs=1e-8, eps_rel=1e-8,
-                             polishing=True, max_iter=20000)
+                             self._bound, verbose=False, eps_abs=1e-9, eps_rel=1e-9,
+                             polishing=False, max_iter=50000)  # polishing prints to stdout
         else:
             self._osqp.update(q=q)
         result = self._osqp.solve()

@@ -126,7 +126,7 @@ class LiftedProgram:
         grad = 2 * self._S.T @ at["r"]
         block = 2 * R_U * (at["U"][:, None, :] @ at["JU"])[:, 0]  # (N, n_x)
         valid = self._block_cols >= 0
-        np.add.at(grad, self._block_cols[valid], block[valid])
+        grad[self._block_cols[valid]] += block[valid]  # each column appears in one block
         return grad
 
     def constraints(self, w: np.ndarray, z0: np.ndarray) -> np.ndarray:
