@@ -82,7 +82,8 @@ def plot_horizon_histogram(ax, horizons: Mapping[str, np.ndarray], bins: int = 4
 
 
 def animate_double_well(runs: Mapping[str, np.ndarray], target: float, dt: float = 0.1,
-                        every: int = 2, interval: int = 80):
+                        every: int = 2, interval: int = 80, dpi: int = 100,
+                        title: str | None = None):
     """An animation of closed loops: each particle on the potential U(x) = (1 - x^2)^2.
 
     Args:
@@ -90,6 +91,9 @@ def animate_double_well(runs: Mapping[str, np.ndarray], target: float, dt: float
         target: the task's target, drawn as a dashed line.
         dt: timestep, for the clock.
         every: draw every ``every``-th step.
+        interval: milliseconds between frames.
+        dpi: resolution of the frames (the embedded HTML grows with its square).
+        title: optional axes title.
 
     Returns:
         A ``matplotlib.animation.FuncAnimation`` (show it with ``HTML(anim.to_jshtml())``);
@@ -99,8 +103,10 @@ def animate_double_well(runs: Mapping[str, np.ndarray], target: float, dt: float
     from matplotlib import animation
 
     x = np.linspace(-1.7, 1.7, 200)
-    fig, ax = plt.subplots(figsize=(5.5, 2.8))
+    fig, ax = plt.subplots(figsize=(5.5, 2.8), dpi=dpi)
     ax.plot(x, (1 - x**2) ** 2, color="0.6")
+    if title:
+        ax.set_title(title, fontsize=9)
     ax.axvline(target, ls="--", color="0.4", lw=1)
     ax.set(xlim=(-1.7, 1.7), ylim=(-0.2, 2.2), xlabel="x", ylabel="U(x)")
     dots = {name: ax.plot([], [], "o", ms=10, color=_color(name, i), label=name)[0]

@@ -10,8 +10,9 @@ that reads past positions (T + 1, 1) and forces (T, 1) and returns the next forc
     >>> result.success, round(result.cost, 2)          # doctest: +SKIP
     (True, 89.12)
 
-Kinds: "nmpc" (the true model, CasADi + IPOPT: the reference), "koopman" (a QP in cvxpy),
-"convex" and "extended" (the ICNN written into CasADi, IPOPT; see :mod:`ekm_lite.mpc.ccp` for
+Kinds: "nmpc" (the true model, CasADi + IPOPT: the reference), "koopman" (a condensed QP,
+written in cvxpy, solved by OSQP), "convex" and "extended" (IPOPT on the trained ICNN, with the
+program's derivatives in numpy: :mod:`ekm_lite.mpc.nlp`; see :mod:`ekm_lite.mpc.ccp` for
 the convex-programming view).
 """
 

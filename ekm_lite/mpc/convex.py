@@ -1,8 +1,9 @@
 """MPC over convex lifted dynamics: the Convex and the Extended Koopman model.
 
 The plan is over lifted states z_1..z_N and transformed controls v_0..v_{N-1} with the
-equality z_{k+1} = g(z_k, v_k), g the trained ICNN written into CasADi, solved by IPOPT from
-the previous plan shifted by one step. For the Convex Koopman model v is the normalized force;
+equality z_{k+1} = g(z_k, v_k), g the trained ICNN, solved by IPOPT from the previous plan
+shifted by one step; the program and its derivatives are evaluated in numpy
+(:mod:`ekm_lite.mpc.nlp`). For the Convex Koopman model v is the normalized force;
 for the Extended Koopman model v = h_z(u), the applied force is u = h_z^{-1}(v) (the decoder),
 and the force bound becomes the nonlinear constraint |h_z^{-1}(v)| <= c_max: a task's bound
 is a state-dependent set in v, narrower than the v-box the model was trained on.
@@ -34,7 +35,9 @@ class ConvexMPC(Controller):
         target, c_max: the task.
         horizon: N (the swing over the barrier needs about 40).
         velocity: "head" (the model's supervised v) or "difference" ((x_k - x_{k-1}) / dt).
-        max_iter: IPOPT iterations per MPC step.
+        max_iter: IPOPT iterations per warm-started MPC step.
+        cold_max_iter: IPOPT iterations for the first solve after :meth:`reset`, which has no
+            previous plan and starts from a rollout under zero force, far from the optimum.
         dt: the system's timestep (for ``velocity="difference"``).
         ipopt: extra CasADi / IPOPT options (e.g. ``{"ipopt.hessian_approximation":
             "limited-memory"}``).
@@ -54,6 +57,7 @@ class ConvexMPC(Controller):
 
     def __init__(self, model: LiftedModel, target: float = 1.0, c_max: float = 1.0,
                  horizon: int = 40, velocity: str = "head", max_iter: int = 100,
+                 cold_max_iter: int = 500,
                  dt: float = 0.1, ipopt: dict | None = None, symbolic: str | None = None,
                  derivatives: str = "numpy", max_violation: float = 1e-3):
         if model.kind not in ("convex", "extended"):
@@ -84,13 +88,17 @@ class ConvexMPC(Controller):
         self._lbw = np.r_[np.full(n_z * N, -np.inf), v_lo.ravel()]
         self._ubw = np.r_[np.full(n_z * N, np.inf), v_hi.ravel()]
         self._lbg, self._ubg = lbg, ubg
-        opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
-                "ipopt.max_iter": max_iter, **(ipopt or {})}
-        if derivatives == "numpy":
-            self._solver, self._callbacks = ipopt_solver(self._program, opts)
-        else:
-            self._solver = _casadi_solver(model, N, C, d, target, velocity, dt, self._a,
-                                          self._c, symbolic, opts)
+        self._solvers, self._callbacks = {}, []  # warm and cold starts: only max_iter differs
+        for start, iterations in (("warm", max_iter), ("cold", cold_max_iter)):
+            opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
+                    "ipopt.max_iter": iterations, **(ipopt or {})}
+            if derivatives == "numpy":
+                self._solvers[start], keep = ipopt_solver(self._program, opts)
+                self._callbacks += keep  # CasADi holds no reference to them
+            else:
+                self._solvers[start] = _casadi_solver(model, N, C, d, target, velocity, dt,
+                                                      self._a, self._c, symbolic, opts)
+        self._solver = self._solvers["warm"]
         self._sizes = (N, n_z, n_u)
 
     def reset(self) -> None:
@@ -126,6 +134,8 @@ class ConvexMPC(Controller):
     def solve(self, y_hist: np.ndarray, u_hist: np.ndarray) -> float:
         N, n_z, n_u = self._sizes
         z0 = lift(self.model, y_hist, u_hist)
+        start = "cold" if self._guess is None else "warm"
+        self._solver = self._solvers[start]
         guess = self._initial(z0)
         if not np.all(np.isfinite(guess)):
             self.status = "failed: the model's rollout from this state is not finite"
