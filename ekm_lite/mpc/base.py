@@ -38,7 +38,11 @@ def cvxpy():
 
 @functools.cache
 def _threadpools():
-    """threadpoolctl's view of the loaded BLAS / OpenMP libraries, found once (about 5 ms)."""
+    """threadpoolctl's view of the loaded BLAS / OpenMP libraries (a scan takes about 5 ms).
+
+    Cached between solves; every new controller clears it, so libraries its construction loaded
+    (scipy's BLAS, say) are limited too.
+    """
     return _optional("threadpoolctl").ThreadpoolController()
 
 
@@ -76,6 +80,7 @@ class Controller:
         if not (np.isfinite(target) and np.isfinite(c_max) and c_max > 0):
             raise ValueError(f"need a finite target and c_max > 0, got {target}, {c_max}")
         self.target, self.c_max, self.history = float(target), float(c_max), int(history)
+        _threadpools.cache_clear()  # rescan at the first solve: construction may load BLAS
         self.reset()
 
     def reset(self) -> None:
@@ -94,7 +99,8 @@ class Controller:
             raise ValueError(f"{self.kind} controller reads T = {T}: y_hist must be "
                              f"({T + 1}, 1) and u_hist ({T}, 1), got {y_hist.shape} and "
                              f"{u_hist.shape}")
-        u = self.solve(y_hist, u_hist)
+        with limit_threads():  # the whole step, the lift included, on one thread
+            u = self.solve(y_hist, u_hist)
         if self.status == "solved":
             self._shift = 0
         if abs(u) > self.c_max * (1 + 1e-6):  # beyond a solver's bound tolerance
