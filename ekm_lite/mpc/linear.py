@@ -147,7 +147,7 @@ class LinearMPC:
                              polishing=False, max_iter=50000)  # polishing prints to stdout
         else:
             self._osqp.update(q=q)
-        result = self._osqp.solve()
+        result = self._osqp.solve(raise_error=False)  # a failure is reported below
         if result.info.status not in ("solved", "solved inaccurate") or result.x is None:
             raise RuntimeError(f"QP solve failed: OSQP {result.info.status}")
         return np.clip(result.x, -self._bound, self._bound).reshape(N, m)
