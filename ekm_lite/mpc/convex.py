@@ -41,7 +41,8 @@ class ConvexMPC(Controller):
         dt: the system's timestep (for ``velocity="difference"``).
         ipopt: extra CasADi / IPOPT options (e.g. ``{"ipopt.hessian_approximation":
             "limited-memory"}``).
-        symbolic: "SX" or "MX" for the exported networks (default: SX for small ones).
+        symbolic: "SX" or "MX" for the networks written into CasADi (``derivatives="casadi"``
+            only; default: SX for small ones).
         max_violation: a plan that stopped at ``max_iter`` is used if it violates the model's
             equations by at most this much (counted in ``unconverged``); otherwise the
             controller falls back to the shifted previous plan.
