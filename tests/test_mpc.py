@@ -10,7 +10,8 @@ pytest.importorskip("cvxpy")
 from ekm_lite.models import make_model  # noqa: E402
 from ekm_lite.mpc import TASKS, Controller, Task, make_controller, run_closed_loop  # noqa: E402
 from ekm_lite.mpc.convex import ConvexMPC  # noqa: E402
-from ekm_lite.mpc.export import icnn_casadi, icnn_cvxpy, icnn_numpy, icnn_weights  # noqa: E402
+from ekm_lite.mpc.derivatives import AffineNet  # noqa: E402
+from ekm_lite.mpc.export import icnn_casadi, icnn_cvxpy, icnn_weights  # noqa: E402
 from ekm_lite.mpc.linear import LinearMPC  # noqa: E402
 from ekm_lite.mpc.tasks import stage_costs  # noqa: E402
 from ekm_lite.nets import ICNN  # noqa: E402
@@ -109,7 +110,7 @@ def test_icnn_exports_match_torch(activation):
     weights = icnn_weights(net)
     x = torch.randn(6, 5, dtype=torch.float64)
     expected = net(x).detach().numpy()
-    np.testing.assert_allclose(icnn_numpy(weights, x.numpy()), expected, atol=1e-12)
+    np.testing.assert_allclose(AffineNet.from_icnn(net)(x.numpy()), expected, atol=1e-12)
     var = cp.Variable(5)
     expr = icnn_cvxpy(weights, var)
     assert expr.is_convex()

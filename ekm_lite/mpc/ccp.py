@@ -31,7 +31,7 @@ import torch
 from ekm_lite.models.base import LiftedModel
 from ekm_lite.mpc.base import Controller, cvxpy, limit_threads
 from ekm_lite.mpc.derivatives import AffineNet
-from ekm_lite.mpc.export import icnn_cvxpy, icnn_numpy, icnn_weights
+from ekm_lite.mpc.export import icnn_cvxpy, icnn_weights
 from ekm_lite.mpc.linear import force_scaling, lift, output_map
 from ekm_lite.mpc.tasks import Q_V, Q_X, R_U
 
@@ -76,7 +76,7 @@ class ConvexPrograms:
         >>> programs = ConvexPrograms(load_pretrained("double_well_control", "convex"),
         ...                           target=0.0, c_max=1.0, horizon=20)   # doctest: +SKIP
         >>> plan = programs.relaxation(z0)                                  # doctest: +SKIP
-        >>> plan.slack.max()   # how loose the relaxation is for this tracking cost  # +SKIP
+        >>> plan.slack.max()   # how loose the relaxation is  # doctest: +SKIP
     """
 
     def __init__(self, model: LiftedModel, target: float, c_max: float, horizon: int = 20,
@@ -89,7 +89,7 @@ class ConvexPrograms:
         self._a, self._c = force_scaling(model, c_max)  # normalized = a u + c
         self.C, self.d = output_map(model, "head")
         self.weights = icnn_weights(model.dynamics.icnn)
-        self._g = AffineNet.from_icnn(model.dynamics.icnn)  # float64, for the Jacobians
+        self._g = AffineNet.from_icnn(model.dynamics.icnn)  # numpy float64 g and Jacobians
         self.z0 = cp.Parameter(n_z)
         self.Z, self.V = cp.Variable((N, n_z)), cp.Variable((N, n_u))
         self.S = cp.Variable((N, n_z), nonneg=True)
@@ -126,7 +126,7 @@ class ConvexPrograms:
         """Lifted states (N, n_z) under normalized controls V (N, n_u), float64."""
         z, out = z0, []
         for v in V:
-            z = icnn_numpy(self.weights, np.r_[z, v])
+            z = self._g(np.r_[z, v][None])[0]
             out.append(z)
         return np.array(out)
 
@@ -152,7 +152,7 @@ class ConvexPrograms:
         Z, V = np.asarray(self.Z.value), np.asarray(self.V.value)
         rolled = self.rollout(z0, V)
         prev = np.concatenate([z0[None], Z[:-1]])
-        slack = Z - icnn_numpy(self.weights, np.concatenate([prev, V], 1))
+        slack = Z - self._g(np.concatenate([prev, V], 1))
         return ConvexPlan((V[:, 0] - self._c[0]) / self._a[0], Z, rolled,
                           self.plan_cost(rolled, V), program_cost, slack, rounds)
 
@@ -180,7 +180,7 @@ class ConvexPrograms:
         last = np.inf
         for i in range(1, rounds + 1):
             X = np.concatenate([np.concatenate([z0[None], Z[:-1]]), V], 1)  # (N, n_z + n_u)
-            G = icnn_numpy(self.weights, X)
+            G = self._g(X)
             n_z = z0.shape[0]
             for k, J in enumerate(self._jacobians(X)):
                 self.Jz[k].value, self.Jv[k].value = J[:, :n_z], J[:, n_z:]

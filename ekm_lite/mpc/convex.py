@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from ekm_lite.models.base import LiftedModel
-from ekm_lite.mpc.base import Controller, casadi, limit_threads
+from ekm_lite.mpc.base import Controller, casadi
 from ekm_lite.mpc.derivatives import AffineNet
 from ekm_lite.mpc.export import icnn_casadi, icnn_weights, mlp_casadi
 from ekm_lite.mpc.linear import force_scaling, lift, output_map
@@ -143,16 +143,15 @@ class ConvexMPC(Controller):
             return self.fallback()
         self._program.z0 = z0  # the numpy program reads it; the CasADi one takes it as p
         parameter = {"p": z0} if self._derivatives == "casadi" else {}
-        with limit_threads():
-            sol = self._solver(x0=guess, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg,
-                               ubg=self._ubg, **parameter)
-            stats = self._solver.stats()
-            w = np.asarray(sol["x"]).ravel()
-            if not np.all(np.isfinite(w)):
-                self.status = "failed: " + stats["return_status"]
-                return self.fallback()
-            violation = float(np.max(np.abs(self._program.constraints(w, z0)[: n_z * N])))
-            U, X = self._program.forces(w, z0)[:, 0], self._program.positions(w)
+        sol = self._solver(x0=guess, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg,
+                           ubg=self._ubg, **parameter)
+        stats = self._solver.stats()
+        w = np.asarray(sol["x"]).ravel()
+        if not np.all(np.isfinite(w)):
+            self.status = "failed: " + stats["return_status"]
+            return self.fallback()
+        violation = float(np.max(np.abs(self._program.constraints(w, z0)[: n_z * N])))
+        U, X = self._program.forces(w, z0)[:, 0], self._program.positions(w)
         Z, V = w[: n_z * N].reshape(N, n_z), w[n_z * N:].reshape(N, n_u)
         self._guess = (Z, V)  # the next step starts here, converged or not
         if stats["return_status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ekm_lite.mpc.export import _np, icnn_weights
 from ekm_lite.nets.icnn import ICNN
 from ekm_lite.nets.mlp import ResidualMLP
 
@@ -64,13 +65,13 @@ class AffineNet:
     @classmethod
     def from_icnn(cls, icnn: ICNN) -> AffineNet:
         """The ICNN's graph in float64 (hidden-to-hidden weights made non-negative)."""
-        W = [(_np(layer.weight), _np(layer.bias)) for layer in icnn.W]
-        layers = [W[0]]
-        for (Wk, bk), raw in zip(W[1:], icnn.U, strict=True):  # U_k reads s_1..s_{k+1}
-            layers.append((np.hstack([Wk, _np(icnn.positive(raw))]), bk))
-        out = (np.hstack([_np(icnn.W_out.weight), _np(icnn.positive(icnn.U_out))]),
-               _np(icnn.W_out.bias))
-        return cls(tuple(layers), out, icnn.activation)
+        weights = icnn_weights(icnn)
+        layers = [weights["W"][0]]
+        for (W, b), U in zip(weights["W"][1:], weights["U"], strict=True):  # U reads s_1..s_k
+            layers.append((np.hstack([W, U]), b))
+        W_out, b_out = weights["W_out"]
+        return cls(tuple(layers), (np.hstack([W_out, weights["U_out"]]), b_out),
+                   weights["activation"])
 
     @classmethod
     def from_residual_mlp(cls, net: ResidualMLP) -> AffineNet:
@@ -151,6 +152,3 @@ class Linearization:
     jacobian: np.ndarray
     saved: tuple
 
-
-def _np(t) -> np.ndarray:
-    return t.detach().double().cpu().numpy()

@@ -31,18 +31,6 @@ def icnn_weights(icnn: ICNN) -> dict:
     }
 
 
-def icnn_numpy(weights: dict, x: np.ndarray) -> np.ndarray:
-    """The ICNN forward pass in numpy float64: x (..., n_in) -> (..., n_out)."""
-    act = (lambda s: np.logaddexp(0.0, s)) if weights["activation"] == "softplus" else (
-        lambda s: np.maximum(s, 0.0))
-    (W0, b0), *rest = weights["W"]
-    hidden = [act(x @ W0.T + b0)]
-    for U, (W, b) in zip(weights["U"], rest, strict=True):
-        hidden.append(act(np.concatenate(hidden, -1) @ U.T + x @ W.T + b))
-    W_out, b_out = weights["W_out"]
-    return np.concatenate(hidden, -1) @ weights["U_out"].T + x @ W_out.T + b_out
-
-
 def icnn_cvxpy(weights: dict, x):
     """The ICNN as a DCP-convex cvxpy expression of an affine expression ``x`` (n_in,).
 

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from ekm_lite.models.base import LiftedModel
-from ekm_lite.mpc.base import Controller, _optional, cvxpy, limit_threads
+from ekm_lite.mpc.base import Controller, _optional, cvxpy
 from ekm_lite.mpc.tasks import Q_V, Q_X, R_U
 
 
@@ -79,12 +79,16 @@ class LinearMPC:
         self._w = np.sqrt(np.asarray(weights, float))  # (p,)
         self._reference = np.asarray(reference, float)
         self._L = None
-        M = (self._G.reshape(N, p, N * m) * self._w[None, :, None]).reshape(N * p, N * m)
         if terminal is not None:  # z_N' P z_N = |L' z_N|^2
             self._L = np.linalg.cholesky(np.asarray(terminal, float) + 1e-12 * np.eye(n))
-            M = np.vstack([M, self._L.T @ Gz.reshape(n, N * m)])
-        self._setup(M, r_weight, np.broadcast_to(np.asarray(u_max, float), (m,)), solver,
-                    direct)
+        self._setup(self._residual_matrix(Gz.reshape(n, N * m)), r_weight,
+                    np.broadcast_to(np.asarray(u_max, float), (m,)), solver, direct)
+
+    def _residual_matrix(self, Gz: np.ndarray) -> np.ndarray:
+        """M of the residuals M u + m(z0): weighted outputs, then the terminal cost's."""
+        N, p = self.N, self.C.shape[0]
+        M = (self._G.reshape(N, p, -1) * self._w[None, :, None]).reshape(N * p, -1)
+        return M if self._L is None else np.vstack([M, self._L.T @ Gz])
 
     def _setup(self, M: np.ndarray, r_weight: float, u_max: np.ndarray, solver: str,
                direct: bool) -> None:
@@ -253,8 +257,7 @@ class KoopmanMPC(Controller):
     def solve(self, y_hist: np.ndarray, u_hist: np.ndarray) -> float:
         z0 = lift(self.model, y_hist, u_hist)
         try:
-            with limit_threads():
-                U = self._qp.solve(z0)
+            U = self._qp.solve(z0)
         except RuntimeError as err:
             self.status = f"failed: {err}"
             return self.fallback()
@@ -270,13 +273,14 @@ class _DifferenceQP(LinearMPC):
 
     def __init__(self, A, B, b, C, d, target: float, c_max: float, horizon: int,
                  dt: float = 0.1, solver: str = "OSQP", direct: bool = True):
+        # X -> velocities (x_0, from the history, enters the offset)
+        self._D = (np.eye(horizon) - np.eye(horizon, k=-1)) / dt
+        self._target, self._dt = target, dt
         super().__init__(A, B, b, C, d, np.ones(1), np.array([target]), R_U, c_max, horizon,
                          solver=solver, direct=direct)
-        N = horizon
-        self._D = (np.eye(N) - np.eye(N, k=-1)) / dt  # X -> velocities, x_0 enters separately
-        self._target, self._dt = target, dt
-        M = np.vstack([np.sqrt(Q_X) * self._G, np.sqrt(Q_V) * self._D @ self._G])
-        self._setup(M, R_U, np.array([c_max]), solver, direct)
+
+    def _residual_matrix(self, Gz: np.ndarray) -> np.ndarray:
+        return np.vstack([np.sqrt(Q_X) * self._G, np.sqrt(Q_V) * self._D @ self._G])
 
     def residual_offset(self, z0: np.ndarray) -> np.ndarray:
         free = self.free_response(z0)[0][:, 0]  # (N,) positions under zero force

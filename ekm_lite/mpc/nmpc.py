@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ekm_lite.mpc.base import Controller, casadi, limit_threads
+from ekm_lite.mpc.base import Controller, casadi
 from ekm_lite.mpc.tasks import Q_V, Q_X, R_U
 from ekm_lite.systems.double_well import DoubleWell, _substep
 
@@ -79,9 +79,8 @@ class NonlinearMPC(Controller):
             X = np.concatenate([state[:, None], X[:, 2:], X[:, -1:]], 1)
             U = np.concatenate([U[:, 1:], U[:, -1:]], 1)
         w0 = np.r_[X.T.ravel(), U.ravel()]
-        with limit_threads():
-            sol = self._solver(x0=w0, p=state, lbx=self._lbw, ubx=self._ubw,
-                               lbg=np.zeros(self._n_g), ubg=np.zeros(self._n_g))
+        sol = self._solver(x0=w0, p=state, lbx=self._lbw, ubx=self._ubw,
+                           lbg=np.zeros(self._n_g), ubg=np.zeros(self._n_g))
         stats = self._solver.stats()
         w = np.asarray(sol["x"]).ravel()
         if not stats["success"] or not np.all(np.isfinite(w)):
