@@ -5,9 +5,10 @@
     ekm-lite data quadruped --workers 2
     ekm-lite train quadruped --model extended --steps 6000 --export
 
-``train`` writes resumable checkpoints to ``build/checkpoints/`` (interrupt it and run the same
-command again to continue); with ``--export`` it stores float16 weights and a JSON card in
-``ekm_lite/pretrained/`` after measuring the horizons on the held-out windows.
+``train`` writes resumable checkpoints to ``<cache>/checkpoints/`` (``~/.cache/ekm_lite`` or
+``$EKM_LITE_CACHE``; interrupt it and run the same command again to continue); with
+``--export`` it stores float16 weights and a JSON card in ``ekm_lite/pretrained/`` after
+measuring the horizons on the held-out windows.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ekm_lite.data import TrajectorySet, Windows
+from ekm_lite.data import TrajectorySet, Windows, cache_dir
 from ekm_lite.evaluate import heldout_windows, horizons, quadruped_windows
 from ekm_lite.metrics import horizon_stats
 from ekm_lite.models import make_model
@@ -86,6 +87,23 @@ def measure(model, system: System, data=None) -> dict:
     return out
 
 
+CURVE_WINDOWS = 300  # learning curves: the first 300 held-out windows
+
+
+def learning_curve_probe(system: System) -> Callable:
+    """The learning-curve evaluation: median horizons on the first 300 held-out windows."""
+    windows = None
+
+    def probe(model) -> dict[str, float]:
+        nonlocal windows
+        if windows is None:  # built on first use: the quadruped's windows take minutes
+            windows = system.windows().subset(np.arange(CURVE_WINDOWS))
+        return {f"median_eps{eps:g}": float(np.median(horizons(model, windows, eps)))
+                for eps in system.eps}
+
+    return probe
+
+
 def cmd_train(args) -> None:
     overrides = {kv.split("=", 1)[0]: _value(kv.split("=", 1)[1]) for kv in args.set}
     system = SYSTEMS[args.system]
@@ -97,12 +115,15 @@ def cmd_train(args) -> None:
                       rollout_start=args.rollout[0], rollout_end=args.rollout[1],
                       seed=args.seed, device=args.device, threads=args.threads,
                       cycle_weight=args.cycle_weight, bounds_weight=args.cycle_weight,
-                      polish_steps=args.polish_steps, polish_weight=args.polish_weight)
-    ckpt = Path(args.checkpoint_dir) / f"{system.name}_{args.model}.ckpt"
+                      polish_steps=args.polish_steps, polish_weight=args.polish_weight,
+                      consistency_weight=args.consistency_weight,
+                      consistency_steps=args.consistency_steps, eval_every=args.eval_every)
+    checkpoint_dir = Path(args.checkpoint_dir or cache_dir() / "checkpoints")
+    ckpt = checkpoint_dir / f"{system.name}_{args.model}.ckpt"
     command = "ekm-lite " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     start = time.perf_counter()
     result = train(model, data, cfg, checkpoint=ckpt, extra={"command": command},
-                   progress=not args.quiet)
+                   progress=not args.quiet, evaluate=learning_curve_probe(system))
     print(f"trained {args.model} in {time.perf_counter() - start:.0f} s; last log "
           f"{result.log[-1]}")
     if not args.export:
@@ -116,6 +137,7 @@ def cmd_train(args) -> None:
         "hardware": f"{platform.machine()}, {os.cpu_count()} cores, "
                     f"{torch.get_num_threads()} torch threads, device {args.device}",
         "torch": torch.__version__, "final_losses": result.log[-1],
+        "learning_curve": result.curve,
     }
     shipped = as_stored(result.model.cpu())
     info.update(measure(shipped, system, data))  # horizons of the stored (float16) weights
@@ -160,12 +182,20 @@ def main(argv: list[str] | None = None) -> None:
     t.add_argument("--polish-steps", type=int, default=0,
                    help="extra steps with the control map's terms weighted --polish-weight")
     t.add_argument("--polish-weight", type=float, default=100.0)
+    t.add_argument("--consistency-weight", type=float, default=0.0,
+                   help="weight of the latent consistency term (0: the paper's loss)")
+    t.add_argument("--consistency-steps", type=int, default=0,
+                   help="rollout steps in that term, drawn at random each step (0: all)")
+    t.add_argument("--eval-every", type=int, default=0,
+                   help="steps between learning-curve points (median horizons on the first "
+                        f"{CURVE_WINDOWS} held-out windows)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--device", default="cpu")
     t.add_argument("--threads", type=int, default=0)
     t.add_argument("--data-steps", type=int, default=500_000)
     t.add_argument("--workers", type=int, default=2, help="processes that simulate the data")
-    t.add_argument("--checkpoint-dir", default="build/checkpoints")
+    t.add_argument("--checkpoint-dir", default=None,
+                   help="where resumable checkpoints go (default: <cache>/checkpoints)")
     t.add_argument("--export", action="store_true", help="store weights and card in the package")
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(func=cmd_train)

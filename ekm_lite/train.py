@@ -3,13 +3,16 @@
 The loss is the paper's: an L2 penalty on the head of the lifted state over an n-step open-loop
 rollout, n raised from 10 to 25 during training, plus, for the Extended Koopman model, the two
 cyclic-consistency terms and the out-of-bounds penalty of the control map, each reported on its
-own. Adam with a cosine learning-rate decay; seeded, CPU by default.
+own. An optional latent consistency term (Lusch, Kutz & Brunton 2018) ties every rolled-out
+lifted state z_k to the lift of the true history that ends at step k, so rollouts stay where the
+lift puts them. Adam with a cosine learning-rate decay; seeded, CPU by default.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -39,6 +42,11 @@ class TrainConfig:
         polish_steps: extra steps after ``steps`` (extended model) at the final learning rate
             and the longest rollout, with the control map's terms weighted ``polish_weight``:
             they tighten invertibility and bounds once the dynamics have converged.
+        consistency_weight: weight of the latent consistency term: mean over k of
+            ||z_k (rolled out) - lift(true history ending at k)||^2 (0: off, the paper's loss).
+        consistency_steps: how many of the k = 1..n enter that term, drawn at random each step
+            (0: all of them; fewer costs fewer extra lifts).
+        eval_every: steps between learning-curve evaluations (0: none); see :func:`train`.
     """
 
     steps: int = 10_000
@@ -58,6 +66,9 @@ class TrainConfig:
     log_every: int = 100
     polish_steps: int = 0
     polish_weight: float = 100.0
+    consistency_weight: float = 0.0
+    consistency_steps: int = 0
+    eval_every: int = 0
 
     @property
     def total_steps(self) -> int:
@@ -75,11 +86,20 @@ class TrainConfig:
         cosine = 0.5 * (1 + math.cos(math.pi * min(1.0, step / max(1, self.steps))))
         return self.lr * (self.lr_final + (1 - self.lr_final) * cosine)
 
+    def weights(self, step: int) -> dict[str, float]:
+        """The weight of every loss term at a given step (terms a model lacks are ignored)."""
+        polishing = step >= self.steps
+        w_map = self.polish_weight if polishing else self.cycle_weight
+        w_bounds = self.polish_weight if polishing else self.bounds_weight
+        return {"head": 1.0, "cycle_u": w_map, "cycle_v": w_map, "bounds": w_bounds,
+                "consistency": self.consistency_weight}
+
 
 @dataclass
 class TrainResult:
     model: LiftedModel
     log: list[dict] = field(default_factory=list)
+    curve: list[dict] = field(default_factory=list)  # evaluations during training
     wall_time: float = 0.0  # over all runs of a resumed training, where the checkpoint knew it
     wall_time_complete: bool = True  # False: resumed from a checkpoint without its wall time
 
@@ -99,32 +119,72 @@ class WindowSampler:
             raise ValueError("trajectories too short for the history and the longest rollout")
 
     def sample(self, batch: int, n: int):
-        """(y_hist (B,T+1,n_y), u_hist (B,T,n_u), u_future (B,n,n_u), head (B,n+1,n_head))."""
+        """(y_hist (B,T+1,n_y), u_hist (B,T,n_u), u_future (B,n,n_u), head (B,n+1,n_head),
+        y_future (B,n,n_y)): the observations after the history come last."""
         device = self.y.device  # indices drawn on the CPU generator, then moved
         c = torch.randint(self.y.shape[0], (batch,), generator=self.generator).to(device)
         s = torch.randint(self.n_starts, (batch,), generator=self.generator).to(device)
         T = self.T
-        obs = s[:, None] + torch.arange(T + 1, device=device)  # (B, T+1)
+        obs = s[:, None] + torch.arange(T + n + 1, device=device)  # (B, T+n+1)
         ctl = s[:, None] + torch.arange(T + n, device=device)  # (B, T+n)
         hd = s[:, None] + T + torch.arange(n + 1, device=device)  # (B, n+1): head at T..T+n
         y, u, h = self.y[c[:, None], obs], self.u[c[:, None], ctl], self.head[c[:, None], hd]
-        return y, u[:, :T], u[:, T:], h
+        return y[:, : T + 1], u[:, :T], u[:, T:], h, y[:, T + 1:]
 
 
-def losses(model: LiftedModel, batch, generator: torch.Generator | None = None
-           ) -> dict[str, torch.Tensor]:
-    """The training terms on one batch (normalized head units)."""
-    y_hist, u_hist, u_future, head = batch
+def losses(model: LiftedModel, batch, generator: torch.Generator | None = None,
+           consistency_steps: int | None = None) -> dict[str, torch.Tensor]:
+    """The training terms on one batch (normalized head units), each unweighted.
+
+    Args:
+        model: the model being trained.
+        batch: ``(y_hist, u_hist, u_future, head, y_future)`` from :class:`WindowSampler`.
+        generator: draws the control map's sample points and the consistency steps.
+        consistency_steps: None leaves out the latent consistency term; 0 uses every k = 1..n;
+            m > 0 uses m distinct k drawn at random.
+    """
+    y_hist, u_hist, u_future, head, y_future = batch
     z0 = model.lift(y_hist, u_hist)  # (B, n_z)
     z = torch.cat([z0[:, None], model.rollout_lifted(z0, u_future)], 1)  # (B, n+1, n_z)
     n_head = head.shape[-1]
     target = (head - model.head_mean) / model.head_scale  # (B, n+1, n_head)
     terms = {"head": (z[..., :n_head] - target).pow(2).mean()}
+    if consistency_steps is not None:
+        terms["consistency"] = latent_consistency(model, z, y_hist, u_hist, u_future, y_future,
+                                                  consistency_steps, generator)
     if hasattr(model, "control_map"):
         observed = z.reshape(-1, z.shape[-1])
         pick = torch.randint(observed.shape[0], (z0.shape[0],), generator=generator).to(z.device)
         terms.update(model.control_map.losses(observed[pick].detach(), generator))
     return terms
+
+
+def latent_consistency(model: LiftedModel, z: torch.Tensor, y_hist, u_hist, u_future, y_future,
+                       n_steps: int = 0, generator: torch.Generator | None = None
+                       ) -> torch.Tensor:
+    """Mean of ||z_k - lift(history ending at k)||^2 over steps k (all, or ``n_steps`` random).
+
+    ``z`` (B, n+1, n_z) holds z_0 and the rolled-out z_1..z_n; the history that ends at step k
+    is y_k..y_{T+k} with u_k..u_{T+k-1}, cut from the window's observations and controls.
+    """
+    T, n = model.history, u_future.shape[1]
+    y_all = torch.cat([y_hist, y_future], 1)  # (B, T+n+1, n_y)
+    u_all = torch.cat([u_hist, u_future], 1)  # (B, T+n, n_u)
+    if n_steps and n_steps < n:
+        k = torch.randperm(n, generator=generator)[:n_steps].to(z.device) + 1  # (m,)
+    else:
+        k = torch.arange(1, n + 1, device=z.device)  # (n,)
+    y_k = y_all.unfold(1, T + 1, 1)[:, k]  # (B, m, n_y, T+1)
+    B, m = y_k.shape[:2]
+    u_k = u_all.unfold(1, T, 1)[:, k] if T else u_all.new_zeros(B, m, u_all.shape[-1], 0)
+    lifted = model.lift(y_k.transpose(-1, -2).reshape(B * m, T + 1, -1),
+                        u_k.transpose(-1, -2).reshape(B * m, T, -1))  # (B*m, n_z)
+    return (z[:, k] - lifted.view(B, m, -1)).pow(2).mean()
+
+
+def weighted_total(terms: dict[str, torch.Tensor], weights: dict[str, float]) -> torch.Tensor:
+    """The training objective: the sum of the terms, each times its weight."""
+    return sum(weights[name] * value for name, value in terms.items())
 
 
 def save_checkpoint(path: Path, model: LiftedModel, optimizer, step: int, train: TrainConfig,
@@ -153,7 +213,8 @@ def build_from_checkpoint(state: dict) -> LiftedModel:
 def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | None = None,
           checkpoint: str | Path | None = None, resume: bool = True, progress: bool = True,
           model_config: str = "small", extra: dict | None = None,
-          stop_at: int | None = None) -> TrainResult:
+          stop_at: int | None = None,
+          evaluate: Callable[[LiftedModel], dict[str, float]] | None = None) -> TrainResult:
     """Train a model on trajectories with the multi-step loss and the curriculum.
 
     Args:
@@ -168,6 +229,9 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
         extra: JSON-able metadata stored in the checkpoint (data parameters, the command).
         stop_at: stop (and checkpoint) after this step, as an interruption would; the same
             call without it resumes and finishes the schedule of ``config.steps``.
+        evaluate: called on the model (in eval mode, without gradients) every
+            ``config.eval_every`` steps and at the end; its numbers, with the step and the
+            training wall time so far, form the learning curve (``TrainResult.curve``).
 
     Example:
         >>> from ekm_lite.systems import DoubleWell
@@ -195,6 +259,7 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     generator = torch.Generator().manual_seed(config.seed)
     log: list[dict] = []
+    curve: list[dict] = []
     start, earlier = 0, 0.0
     if checkpoint is not None and resume and Path(checkpoint).exists():
         state = torch.load(checkpoint, map_location=config.device, weights_only=False)
@@ -205,6 +270,7 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
         optimizer.load_state_dict(state["optimizer"])
         generator.set_state(state["generator"])
         start, log = state["step"], state["log"]
+        curve = state["extra"].get("curve", [])
         earlier = state.get("wall_time")  # None: a checkpoint that did not record it
 
     sampler = WindowSampler(data, model.config.history, config.rollout_end, config.device,
@@ -214,20 +280,29 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
     running: dict[str, float] = {}
     end = config.total_steps if stop_at is None else min(stop_at, config.total_steps)
     elapsed = lambda: None if earlier is None else earlier + time.perf_counter() - began  # noqa
+    consistency = config.consistency_steps if config.consistency_weight > 0 else None
+    extra = dict(extra or {})
+
+    def evaluate_now(step: int) -> None:
+        nonlocal began  # the training wall time leaves out the evaluations
+        if evaluate is None or any(point["step"] == step for point in curve):
+            return
+        took = time.perf_counter()
+        model.eval()
+        with torch.no_grad():
+            point = {"step": step, "wall_s": elapsed(), **evaluate(model)}
+        model.train()
+        curve.append(point)
+        extra["curve"] = curve
+        began += time.perf_counter() - took
     bar = tqdm(range(start, end), initial=start, total=config.total_steps,
                disable=not progress, desc=f"train {model.kind}", unit="step")
     for step in bar:
         for group in optimizer.param_groups:
             group["lr"] = config.learning_rate(step)
         n = config.rollout_length(step)
-        terms = losses(model, sampler.sample(config.batch, n), generator)
-        total = terms["head"]
-        if "cycle_u" in terms:
-            polishing = step >= config.steps
-            w_cycle = config.polish_weight if polishing else config.cycle_weight
-            w_bounds = config.polish_weight if polishing else config.bounds_weight
-            total = total + w_cycle * (terms["cycle_u"] + terms["cycle_v"]) \
-                + w_bounds * terms["bounds"]
+        terms = losses(model, sampler.sample(config.batch, n), generator, consistency)
+        total = weighted_total(terms, config.weights(step))
         if not torch.isfinite(total):
             raise FloatingPointError(f"loss became {total.item()} at step {step}")
         optimizer.zero_grad(set_to_none=True)
@@ -243,16 +318,20 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
             log.append(entry)
             running = {}
             bar.set_postfix({k: f"{v:.2e}" for k, v in entry.items() if k not in ("step",)})
+        if config.eval_every and (step + 1) % config.eval_every == 0:
+            evaluate_now(step + 1)
         if checkpoint is not None and config.checkpoint_every and \
                 (step + 1) % config.checkpoint_every == 0:
             save_checkpoint(checkpoint, model, optimizer, step + 1, config, generator, log, extra,
                             elapsed())
+    if end == config.total_steps:
+        evaluate_now(end)
     if checkpoint is not None:
         save_checkpoint(checkpoint, model, optimizer, end, config, generator, log, extra,
                         elapsed())
     model.eval()
     total = elapsed()
-    return TrainResult(model=model, log=log,
+    return TrainResult(model=model, log=log, curve=curve,
                        wall_time=time.perf_counter() - began if total is None else total,
                        wall_time_complete=total is not None)
 

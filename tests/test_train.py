@@ -73,3 +73,45 @@ def test_polish_steps_follow_the_schedule(data):
     assert cfg.learning_rate(25) == pytest.approx(cfg.lr * cfg.lr_final)
     result = train(fresh("extended", icnn_width=8, map_width=8), data, cfg, progress=False)
     assert result.log[-1]["step"] == 30 and result.log[-1]["rollout"] == cfg.rollout_end
+
+
+def test_latent_consistency_compares_each_rollout_step_with_the_lift_of_its_window(data):
+    from ekm_lite.train import WindowSampler, latent_consistency
+
+    model = fresh("convex", icnn_width=8, history=3)
+    sampler = WindowSampler(data, 3, 6, "cpu", torch.Generator().manual_seed(0))
+    y_hist, u_hist, u_future, _, y_future = sampler.sample(4, 5)
+    z0 = model.lift(y_hist, u_hist)
+    z = torch.cat([z0[:, None], model.rollout_lifted(z0, u_future)], 1)  # (4, 6, n_z)
+    y_all, u_all = torch.cat([y_hist, y_future], 1), torch.cat([u_hist, u_future], 1)
+    by_hand = torch.stack([(z[:, k] - model.lift(y_all[:, k:k + 4], u_all[:, k:k + 3]))
+                           .pow(2).mean() for k in range(1, 6)]).mean()
+    torch.testing.assert_close(latent_consistency(model, z, y_hist, u_hist, u_future,
+                                                  y_future), by_hand)
+    # a window's own lift is consistent with itself: z_k replaced by the lift gives zero
+    exact = torch.cat([z0[:, None]] + [model.lift(y_all[:, k:k + 4], u_all[:, k:k + 3])[:, None]
+                                       for k in range(1, 6)], 1)
+    zero = latent_consistency(model, exact, y_hist, u_hist, u_future, y_future, n_steps=2,
+                              generator=torch.Generator().manual_seed(1))
+    assert zero.item() < 1e-12
+
+
+def test_consistency_weight_reaches_the_objective_and_the_curve_is_recorded(data, tmp_path):
+    from ekm_lite.train import weighted_total
+
+    cfg = quick(consistency_weight=2.0, consistency_steps=2, eval_every=10)
+    calls = []
+
+    def evaluate(model):
+        calls.append(model.training)
+        return {"score": 1.0}
+
+    result = train(fresh("koopman"), data, cfg, progress=False, evaluate=evaluate,
+                   checkpoint=tmp_path / "c.ckpt")
+    assert "consistency" in result.log[-1] and result.log[-1]["consistency"] > 0
+    assert [p["step"] for p in result.curve] == [10, 20, 30] and calls == [False] * 3
+    assert torch.load(tmp_path / "c.ckpt", weights_only=False)["extra"]["curve"] == result.curve
+    terms = {"head": torch.tensor(1.0), "consistency": torch.tensor(3.0)}
+    assert float(weighted_total(terms, cfg.weights(0))) == pytest.approx(7.0)
+    polish = quick(steps=20, polish_steps=10, polish_weight=50.0)
+    assert polish.weights(25)["cycle_u"] == 50.0 and polish.weights(5)["cycle_u"] == 1.0
