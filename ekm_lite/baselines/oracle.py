@@ -27,6 +27,7 @@ class OracleDoubleWell:
     """
 
     outputs = ("x",)
+    state_names = ("x", "v")  # the columns of :meth:`state`
 
     def __init__(self, velocity_error: float = 0.0, finite_difference: bool = False,
                  seed: int = 0, system: DoubleWell | None = None, history: int = 1):

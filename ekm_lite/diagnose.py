@@ -1,0 +1,149 @@
+"""What limits a predictor: its lift or its dynamics.
+
+A model that leaves the truth after k steps either starts from the wrong lifted state (the lift
+misreads the history) or steps it forward wrongly (the lifted dynamics). Three measurements
+tell them apart:
+
+- the error at every predicted step (median and quartiles over the windows): a smooth growth
+  from a step-0 offset points at the lift, a jump after the trained rollout length at the
+  dynamics leaving the region training visited;
+- the lift's step-0 error in each head quantity, against the true state at time T;
+- the horizon of the *true* simulator started from the state the lift reads off the history:
+  the best any dynamics could do from that lift. A model far below it is limited by its
+  dynamics; a model near it, by its lift.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ekm_lite.data import Windows
+from ekm_lite.evaluate import predict_windows
+from ekm_lite.metrics import horizon_stats, valid_horizon
+
+# the true system from head values at time T: (B, n_head), u_future (B, n, n_u) -> (B, n, n_out)
+Simulator = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class Diagnosis:
+    """The three measurements of :func:`diagnose` for one predictor.
+
+    Attributes:
+        error_q25, error_median, error_q75: (n,) quartiles over the windows of the largest
+            absolute output error at each predicted step.
+        lift_error: head quantity -> {"median", "p90"} of |lifted - true| at time T (empty for
+            a predictor without a lift).
+        horizon: eps -> horizon statistics of the predictor itself.
+        simulator_horizon: eps -> horizon statistics of the true simulator started from the
+            lifted state (empty without a simulator or a lift).
+    """
+
+    error_q25: np.ndarray
+    error_median: np.ndarray
+    error_q75: np.ndarray
+    lift_error: dict[str, dict[str, float]]
+    horizon: dict[float, dict[str, float]]
+    simulator_horizon: dict[float, dict[str, float]]
+
+
+def lifted_head(predictor, y_hist: np.ndarray, u_hist: np.ndarray
+                ) -> tuple[tuple[str, ...], np.ndarray] | None:
+    """The head quantities a predictor reads off its history at time T: (names, (B, n_head)).
+
+    A lifted model gives ``head(lift(...))``; an oracle its ``state``; anything else None.
+    ``y_hist`` and ``u_hist`` may be longer than the predictor's history (the end is used).
+    """
+    T = predictor.history
+    y, u = y_hist[:, y_hist.shape[1] - T - 1:], u_hist[:, u_hist.shape[1] - T:]
+    if hasattr(predictor, "lift") and hasattr(predictor, "head"):
+        import torch
+
+        param = next(predictor.parameters())
+        t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=param.device)  # noqa: E731
+        with torch.no_grad():
+            head = predictor.head(predictor.lift(t(y), t(u)))
+        return tuple(predictor.config.head), head.double().cpu().numpy()
+    if hasattr(predictor, "state") and hasattr(predictor, "state_names"):
+        return tuple(predictor.state_names), np.asarray(predictor.state(y, u), np.float64)
+    return None
+
+
+def diagnose(predictor, windows: Windows, true_head0: np.ndarray,
+             head_names: Iterable[str], simulate: Simulator | None = None,
+             eps: Iterable[float] = (0.1, 0.2)) -> Diagnosis:
+    """Error by step, the lift's step-0 error and the simulator's horizon from the lift.
+
+    Args:
+        predictor: anything with ``predict`` and ``history`` (the project's convention).
+        windows: held-out windows (their head holds the true outputs first).
+        true_head0: (B, n_head) the true head quantities at time T of each window.
+        head_names: the names of ``true_head0``'s columns.
+        simulate: the true system run from head values at time T under ``u_future``, giving
+            the outputs at the n later steps; None skips the simulator's horizon.
+        eps: the horizon tolerances.
+
+    Example:
+        >>> from ekm_lite.baselines import OracleDoubleWell
+        >>> from ekm_lite.evaluate import heldout_windows
+        >>> w = heldout_windows(20, horizon=30)
+        >>> d = diagnose_double_well(OracleDoubleWell(0.01), w, eps=(0.1,))
+        >>> round(d.lift_error["v"]["median"], 6)
+        0.01
+    """
+    eps = tuple(eps)
+    prediction = predict_windows(predictor, windows)  # (B, n, n_out)
+    truth = windows.head[..., : prediction.shape[-1]]
+    error = np.abs(prediction - truth).max(-1)  # (B, n)
+    error = np.where(np.isfinite(error), error, np.inf)
+    q25, median, q75 = np.percentile(error, [25, 50, 75], axis=0)
+    names = tuple(head_names)
+    lift_error, simulator_horizon = {}, {}
+    read = lifted_head(predictor, windows.y_hist, windows.u_hist)
+    if read is not None:
+        lifted_names, lifted = read
+        start = np.array(true_head0, np.float64)
+        for j, name in enumerate(lifted_names):
+            if name in names:
+                e = np.abs(lifted[:, j] - start[:, names.index(name)])
+                lift_error[name] = {"median": float(np.median(e)),
+                                    "p90": float(np.percentile(e, 90))}
+                start[:, names.index(name)] = lifted[:, j]
+        if simulate is not None and all(n in lifted_names for n in names):
+            rerun = simulate(start, windows.u_future)
+            simulator_horizon = {e: horizon_stats(valid_horizon(rerun, truth, e)) for e in eps}
+    return Diagnosis(q25, median, q75, lift_error,
+                     {e: horizon_stats(valid_horizon(prediction, truth, e)) for e in eps},
+                     simulator_horizon)
+
+
+def diagnose_double_well(predictor, windows: Windows, eps: Iterable[float] = (0.1, 0.2),
+                         system=None) -> Diagnosis:
+    """:func:`diagnose` on the double well: the true (x, v) recovered exactly, its simulator."""
+    from ekm_lite.systems.double_well import DoubleWell
+
+    system = DoubleWell() if system is None else system
+    true_state = system.recover_state(windows.y_hist, windows.u_hist)  # (B, 2): x_T, v_T
+    simulate = lambda state, u: system.simulate(state, u)[:, 1:, :1]  # noqa: E731
+    return diagnose(predictor, windows, true_state, ("x", "v"), simulate, eps)
+
+
+def diagnosis_rows(diagnoses: dict[str, Diagnosis], eps: float = 0.1,
+                   steps: Iterable[int] = (10, 30, 60)) -> list[dict[str, float | str]]:
+    """One flat row a predictor, for a table: lift errors, horizons, errors at some steps."""
+    rows = []
+    for name, d in diagnoses.items():
+        row: dict[str, float | str] = {"predictor": name}
+        for quantity, e in d.lift_error.items():
+            row[f"lift {quantity} median"] = e["median"]
+            row[f"lift {quantity} p90"] = e["p90"]
+        row["horizon"] = d.horizon[eps]["median"]
+        row["simulator from lift"] = (d.simulator_horizon[eps]["median"]
+                                      if d.simulator_horizon else float("nan"))
+        for k in steps:
+            row[f"error at {k}"] = float(d.error_median[k - 1])
+        rows.append(row)
+    return rows
