@@ -29,6 +29,7 @@ from ekm_lite.baselines import (
 from ekm_lite.evaluate import heldout_windows, horizon_table
 from ekm_lite.metrics import format_table
 from ekm_lite.pretrained import LABELS, load_pretrained, shipped, training_table
+from ekm_lite.tables import markdown_table
 
 
 def edmd_variants() -> dict[str, EDMDc]:
@@ -76,9 +77,8 @@ def main() -> None:
     print(f"# double-well valid prediction horizon, {len(windows)} held-out windows of "
           f"{windows.head.shape[1]} steps (seed 1)\n")
     print(format_table(table))
-    print("\n| fitted predictor | fit time (s) |\n|---|---|")
-    for name, seconds in fit_times.items():
-        print(f"| {name} | {seconds:.1f} |")
+    print("\n" + markdown_table(["fitted predictor", "fit time (s)"],
+                                 [[name, f"{s:.1f}"] for name, s in fit_times.items()]))
     if kinds:
         print("\n" + training_table("double_well"))
         print("| the paper's Extended Koopman model | to convergence | 10 -> 25 | 2 h | "

@@ -25,6 +25,7 @@ import numpy as np
 
 from ekm_lite.data import atomic_write
 from ekm_lite.mpc import KINDS, TASKS, make_controller, run_closed_loop
+from ekm_lite.tables import cell
 
 
 def main() -> None:
@@ -69,7 +70,7 @@ def main() -> None:
                    "forces": result.forces.round(6).tolist()}
             rows.append(row)
             label = f"{kind} (N {row['horizon']}{', v diff' if velocity == 'difference' else ''})"
-            print(f"| {label} | {task.name} | "
+            print(f"| {cell(label)} | {cell(task.name)} | "
                   f"{'yes' if result.success else 'no'} | {result.cost:.2f} | {ratio:.3f} | "
                   f"{result.arrival if result.arrival is not None else '-'} | "
                   f"{row['ms_median']:.1f} / {row['ms_p95']:.1f} / {row['ms_max']:.0f} | "

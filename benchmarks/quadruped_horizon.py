@@ -21,6 +21,7 @@ from ekm_lite.cli import SYSTEMS
 from ekm_lite.evaluate import horizon_table, quadruped_windows
 from ekm_lite.metrics import format_table
 from ekm_lite.pretrained import LABELS, load_pretrained, shipped, training_table
+from ekm_lite.tables import markdown_table
 
 EPS = (0.01, 0.02, 0.05)  # the cards keep 1 and 2 cm; 5 cm shows the coarser picture
 
@@ -51,9 +52,8 @@ def main() -> None:
     print(f"# quadruped COM-height valid horizon (eps in meters), {len(windows)} held-out "
           f"windows of {windows.head.shape[1]} steps (seed 1)\n")
     print(format_table(table))
-    print("\n| fitted predictor | fit time (s) |\n|---|---|")
-    for name, seconds in fit_times.items():
-        print(f"| {name} | {seconds:.1f} |")
+    print("\n" + markdown_table(["fitted predictor", "fit time (s)"],
+                                 [[name, f"{s:.1f}"] for name, s in fit_times.items()]))
     if kinds:
         print("\n" + training_table("quadruped"))
     print(f"\nprediction of all rows: {elapsed:.0f} s; {platform.processor() or platform.machine()}"

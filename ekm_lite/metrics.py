@@ -61,18 +61,19 @@ def horizon_stats(horizons) -> dict[str, float]:
 
 def format_table(rows: dict[str, dict[float, dict[str, float]]]) -> str:
     """A markdown table of horizon statistics: ``rows[name][eps] = horizon_stats(...)``."""
+    from ekm_lite.tables import markdown_table
+
     eps_values = sorted({e for by_eps in rows.values() for e in by_eps})
-    head = "| predictor | " + " | ".join(
-        f"eps {e:g}: median / mean / q25-q75" for e in eps_values) + " |"
-    lines = [head, "|---|" + "---|" * len(eps_values)]
+    header = ["predictor"] + [f"eps {e:g}: median / mean / q25-q75" for e in eps_values]
+    body = []
     for name, by_eps in rows.items():
         cells = []
         for e in eps_values:
             s = by_eps.get(e)
             cells.append("" if s is None else
                          f"{s['median']:.1f} / {s['mean']:.1f} / {s['q25']:.0f}-{s['q75']:.0f}")
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+        body.append([name, *cells])
+    return markdown_table(header, body)
 
 
 def _outputs_last(a) -> np.ndarray:

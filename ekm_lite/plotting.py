@@ -125,3 +125,28 @@ def animate_double_well(runs: Mapping[str, np.ndarray], target: float, dt: float
     anim = animation.FuncAnimation(fig, draw, frames=(n - 1) // every + 1, interval=interval)
     plt.close(fig)
     return anim
+
+
+def plot_error_by_step(ax, diagnoses: Mapping, eps: float | None = None,
+                       trained_length: int | None = None):
+    """Median absolute error at every predicted step, with the quartiles as a band.
+
+    Args:
+        ax: the Axes to draw on.
+        diagnoses: name -> :class:`ekm_lite.diagnose.Diagnosis`.
+        eps: draw the tolerance as a horizontal line.
+        trained_length: draw the longest training rollout as a vertical line.
+    """
+    for i, (name, d) in enumerate(diagnoses.items()):
+        steps = np.arange(1, len(d.error_median) + 1)
+        color = _color(name, i)
+        ax.semilogy(steps, d.error_median, color=color, label=name)
+        ax.fill_between(steps, d.error_q25, d.error_q75, color=color, alpha=0.15, lw=0)
+    if eps is not None:
+        ax.axhline(eps, color="grey", lw=0.8, ls="--")
+    if trained_length is not None:
+        ax.axvline(trained_length, color="grey", lw=0.8, ls=":")
+    ax.set_xlabel("predicted step")
+    ax.set_ylabel("|error| (median, quartiles)")
+    ax.legend(fontsize="small")
+    return ax

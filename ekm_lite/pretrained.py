@@ -16,6 +16,7 @@ import torch
 
 from ekm_lite.data import atomic_write
 from ekm_lite.models import MODELS, LiftedModel, make_model
+from ekm_lite.tables import markdown_table
 
 PRETRAINED_DIR = Path(__file__).parent / "pretrained"
 LABELS = {"koopman": "traditional Koopman (deep lifting, linear dynamics)",
@@ -45,15 +46,15 @@ def shipped(system: str) -> list[str]:
 
 def training_table(system: str) -> str:
     """A markdown table of how each shipped model of ``system`` was trained (from its card)."""
-    lines = ["| shipped model | Adam steps | rollout curriculum | training wall time | hardware |",
-             "|---|---|---|---|---|"]
+    rows = []
     for kind in shipped(system):
         info = card(system, kind)
         t = info["train_config"]
-        lines.append(f"| {LABELS[kind]} | {t['steps']:,} | {t['rollout_start']} -> "
-                     f"{t['rollout_end']} | {info['wall_time_s'] / 60:.0f} min | "
-                     f"{info['hardware']} |")
-    return "\n".join(lines)
+        rows.append([LABELS[kind], f"{t['steps']:,}", f"{t['rollout_start']} -> "
+                     f"{t['rollout_end']}", f"{info['wall_time_s'] / 60:.0f} min",
+                     info["hardware"]])
+    return markdown_table(["shipped model", "Adam steps", "rollout curriculum",
+                           "training wall time", "hardware"], rows)
 
 
 def load_pretrained(system: str, kind: str) -> LiftedModel:

@@ -42,3 +42,15 @@ def test_stats_and_table():
     assert stats == {"median": 3.0, "mean": 22.0, "q25": 2.0, "q75": 4.0, "n": 5}
     table = format_table({"model": {0.1: stats}})
     assert "| model | 3.0 / 22.0 / 2-4 |" in table
+
+
+def test_markdown_tables_escape_cell_separators_and_check_row_lengths():
+    from ekm_lite.tables import markdown_table
+
+    table = markdown_table(["task", "cost"], [["A: well to well, |u| <= 1", 89.12]])
+    body = table.splitlines()[2]
+    # an unescaped | would split the task's cell: count the separators that are not escaped
+    assert body.replace("\\|", "").count("|") == 3
+    assert "\\|u\\|" in body
+    with pytest.raises(ValueError, match="row 0 has 1 cells"):
+        markdown_table(["a", "b"], [["only one"]])
