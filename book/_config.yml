@@ -8,7 +8,7 @@ execute:
   # Each chapter runs once and is cached in book/_build/.jupyter_cache; a chapter whose code is
   # unchanged is not executed again. CI builds from the chapters its nbmake run executed.
   execute_notebooks: cache
-  timeout: 900
+  timeout: 600  # seconds one cell may run: a stalled kernel fails the build with a message
   allow_errors: false
   stderr_output: remove-warn
 
@@ -34,6 +34,11 @@ launch_buttons:
 
 sphinx:
   config:
+    # Jupyter Book's default extensions without sphinx_thebe: the book has no live-code
+    # buttons, and thebe put an unused CDN URL (declared twice: a console error) on every page.
+    extensions: [sphinx_togglebutton, sphinx_copybutton, myst_nb, jupyter_book, sphinx_comments,
+                 sphinx_external_toc, sphinx.ext.intersphinx, sphinx_design, sphinx_book_theme,
+                 sphinxcontrib.bibtex]
     # Everything the pages load comes from the book itself: scripts/setup.sh puts these npm
     # packages into book/_vendor, served as a static path. (Not under _static: Jupyter Book
     # would add a <script> tag for every .js file it finds there. Keep book/ free of a

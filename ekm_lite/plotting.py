@@ -150,3 +150,45 @@ def plot_error_by_step(ax, diagnoses: Mapping, eps: float | None = None,
     ax.set_ylabel("|error| (median, quartiles)")
     ax.legend(fontsize="small")
     return ax
+
+
+# matplotlib's JavaScript player draws its buttons with Font Awesome icons, linked from a CDN;
+# plain characters draw the same buttons with nothing to fetch.
+_PLAYER_ICONS = {
+    "fa fa-minus": "&minus;", "fa fa-fast-backward": "&#x23EE;",
+    "fa fa-step-backward": "&#x25C1;|", "fa fa-play fa-flip-horizontal": "&#x25C0;",
+    "fa fa-pause": "&#x23F8;", "fa fa-play": "&#x25B6;", "fa fa-step-forward": "|&#x25B7;",
+    "fa fa-fast-forward": "&#x23ED;", "fa fa-plus": "+",
+}
+
+
+def animation_html(anim, frame_format: str = "jpeg") -> str:
+    """An animation as self-contained HTML that requests nothing from the network.
+
+    matplotlib's ``to_jshtml`` player, with its Font Awesome stylesheet link (a CDN request)
+    removed and its button icons drawn as plain characters; frames are embedded as JPEG by
+    default, several times smaller than PNG.
+
+    Args:
+        anim: a ``matplotlib.animation.Animation``.
+        frame_format: "jpeg" or "png".
+
+    Example:
+        >>> html = animation_html(animate_double_well({"a": np.zeros(5)}, target=1.0))
+        >>> "font-awesome" in html, "<img" in html
+        (False, True)
+    """
+    import re
+
+    import matplotlib as mpl
+
+    if frame_format not in ("jpeg", "png"):
+        raise ValueError(f"frame_format must be 'jpeg' or 'png', got {frame_format!r}")
+    with mpl.rc_context({"animation.frame_format": frame_format}):
+        html = anim.to_jshtml()
+    html = re.sub(r'<link rel="stylesheet"\s+href="[^"]*font-awesome[^"]*">', "", html)
+    for icon, text in _PLAYER_ICONS.items():
+        html = html.replace(f'<i class="{icon}"></i>', text)
+    if "font-awesome" in html or '<i class="fa' in html:
+        raise RuntimeError("matplotlib's player changed: an icon or stylesheet was not replaced")
+    return html
