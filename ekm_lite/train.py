@@ -336,31 +336,39 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
                        wall_time_complete=total is not None)
 
 
-def control_map_errors(model, data: TrajectorySet, n: int = 4096, seed: int = 0
-                       ) -> dict[str, float]:
+def control_map_errors(model, data: TrajectorySet, n: int = 4096, seed: int = 0,
+                       per_state: int = 21) -> dict[str, float]:
     """Round-trip and bound errors of an extended model's control map, in % of the bound.
 
-    Evaluated on lifted states of ``n`` random observed histories, with controls on a grid over
-    the whole valid box. Returns worst-case and RMS round-trip errors |h^-1(h(u)) - u| and
-    |h(h^-1(v)) - v| and the largest excursion of h(u) (and, for a bounded decoder, h^-1(v))
-    outside [-1, 1].
+    Evaluated on the lifted states of ``n`` random observed histories, ``per_state`` controls
+    each: for one control, a grid over [-1, 1]; for several, uniform random points of the whole
+    box [-1, 1]^n_u (not its diagonal). Returns the worst-case and RMS round-trip errors
+    |h^-1(h(u)) - u| and |h(h^-1(v)) - v| and the largest excursion of h(u) (and, for a bounded
+    decoder, of h^-1(v)) outside [-1, 1]. The v side samples the whole v-box, or, for a map
+    with a state-dependent image (``image(z)``), that image.
     """
     rng = np.random.default_rng(seed)
-    T = model.history
+    T, n_u = model.history, model.config.n_u
     c = rng.integers(data.y.shape[0], size=n)
     s = rng.integers(data.u.shape[1] - T, size=n)
     y = torch.as_tensor(np.stack([data.y[ci, si:si + T + 1] for ci, si in zip(c, s, strict=True)]),
                         dtype=torch.float32)
     u = torch.as_tensor(np.stack([data.u[ci, si:si + T] for ci, si in zip(c, s, strict=True)]),
                         dtype=torch.float32)
+    if n_u == 1:
+        unit = np.tile(np.linspace(-1, 1, per_state), n)[:, None]  # (n * per_state, 1)
+    else:
+        unit = rng.uniform(-1, 1, (n * per_state, n_u))
+    unit = torch.as_tensor(unit, dtype=torch.float32)
     with torch.no_grad():
-        z = model.lift(y, u)
-        grid = torch.linspace(-1, 1, 21)
-        zz = z.repeat_interleave(len(grid), 0)
-        g = grid.repeat(n)[:, None].expand(-1, model.config.n_u)
         h = model.control_map
-        hu, hv = h.encode(zz, g), h.decode(zz, g)
-        err_u, err_v = (h.decode(zz, hu) - g).abs(), (h.encode(zz, hv) - g).abs()
+        zz = model.lift(y, u).repeat_interleave(per_state, 0)  # (n * per_state, n_z)
+        v = unit
+        if hasattr(h, "image"):
+            low, high = h.image(zz)
+            v = low + (unit + 1) / 2 * (high - low)
+        hu, hv = h.encode(zz, unit), h.decode(zz, v)
+        err_u, err_v = (h.decode(zz, hu) - unit).abs(), (h.encode(zz, hv) - v).abs()
         out_u = torch.relu(hu.abs() - 1).max()
         # an unbounded decoder may leave the control box by design: only h(u) is checked then
         out_v = torch.relu(hv.abs() - 1).max() if h.bound_decoder else torch.zeros(())

@@ -78,3 +78,58 @@ def test_control_map_learns_a_bounded_round_trip():
     with torch.no_grad():
         err = (h.decode(zz, h.encode(zz, u)) - u).abs().max()
     assert before["cycle_u"] > 1e-3 and err < 0.05
+
+
+def _randomized_bounded_map(n_u: int, seed: int = 0, scale: float = 3.0):
+    from ekm_lite.nets import BoundedControlMap
+
+    torch.manual_seed(seed)
+    h = BoundedControlMap(n_z=5, n_u=n_u, width=16, depth=2)
+    with torch.no_grad():  # far from the identity start: large, random parameters
+        for p in h.parameters():
+            p.normal_(0.0, scale / max(1, p.shape[-1]) ** 0.5 if p.ndim > 1 else scale)
+    return h
+
+
+@pytest.mark.parametrize("n_u", [1, 3])
+def test_bounded_map_is_exactly_invertible_and_in_the_box_for_any_weights(n_u):
+    h = _randomized_bounded_map(n_u)
+    z = torch.randn(2000, 5) * 3
+    u = torch.rand(2000, n_u) * 2 - 1
+    with torch.no_grad():
+        v = h.encode(z, u)
+        low, high = h.image(z)
+        assert float(v.abs().max()) <= 1 and float(low.min()) >= -1 and float(high.max()) <= 1
+        assert bool(((v >= low - 1e-6) & (v <= high + 1e-6)).all())
+        torch.testing.assert_close(h.decode(z, v), u, atol=2e-4, rtol=0)
+        w = low + torch.rand(2000, n_u) * (high - low)  # any point of the image comes back
+        torch.testing.assert_close(h.encode(z, h.decode(z, w)), w, atol=2e-5, rtol=0)
+    assert h.losses(z) == {}
+
+
+def test_bounded_map_is_increasing_in_each_control_and_differentiable():
+    h = _randomized_bounded_map(1).double()
+    z = torch.randn(50, 5, dtype=torch.float64)
+    grid = torch.linspace(-1, 1, 101, dtype=torch.float64)
+    v = torch.stack([h.encode(z, g.expand(50, 1)) for g in grid], 1)  # (50, 101, 1)
+    assert bool((v.diff(dim=1) > 0).all())
+    u = (torch.rand(6, 1, dtype=torch.float64) * 1.8 - 0.9).requires_grad_()
+    zz = torch.randn(6, 5, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda a, b: h.encode(a, b), (zz, u))
+    assert torch.autograd.gradcheck(lambda a, b: h.decode(a, h.encode(a, b)), (zz, u))
+
+
+def test_control_map_errors_cover_the_whole_box_and_read_a_bounded_map_as_exact():
+    from ekm_lite.models import make_model
+    from ekm_lite.systems import DoubleWell
+    from ekm_lite.train import control_map_errors
+
+    data = DoubleWell().dataset(n_steps=2_000, n_chains=2, seed=3, progress=False, cache=False)
+    torch.manual_seed(0)
+    model = make_model("extended", "small", n_z=6, lift_width=8, lift_depth=1, icnn_width=8,
+                       map_width=8, control_map="bounded")
+    model.set_normalization(data.y, -5.0, 5.0, data.head)
+    errors = control_map_errors(model, data, n=64)
+    assert errors["roundtrip_u_max_pct"] < 0.05 and errors["out_of_bounds_max_pct"] == 0
+    with pytest.raises(ValueError, match="unknown control_map"):
+        make_model("extended", "small", control_map="spline")

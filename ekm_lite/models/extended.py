@@ -8,7 +8,10 @@ import torch
 
 from ekm_lite.models.base import LiftedModel
 from ekm_lite.models.convex import ConvexConfig, ConvexDynamics
+from ekm_lite.nets.bounded_map import BoundedControlMap
 from ekm_lite.nets.control_map import ControlMap
+
+CONTROL_MAPS = ("autoencoder", "bounded")
 
 
 @dataclass
@@ -19,12 +22,22 @@ class ExtendedConfig(ConvexConfig):
         map_width, map_depth: encoder and decoder of the control map (the paper: 512, 2).
         bound_decoder: also keep h_z^{-1} of the v-box inside the control box (h_z a bijection
             of the box onto itself); False lets the image of the controls shift with z (see
-            :mod:`ekm_lite.nets.control_map`).
+            :mod:`ekm_lite.nets.control_map`). Used by the "autoencoder" map only.
+        control_map: "autoencoder" (the paper's: encoder and decoder trained to be inverse
+            and in range) or "bounded" (:mod:`ekm_lite.nets.bounded_map`: exactly invertible
+            and inside the box by construction).
     """
 
     map_width: int = 512
     map_depth: int = 2
     bound_decoder: bool = True
+    control_map: str = "autoencoder"
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.control_map not in CONTROL_MAPS:
+            raise ValueError(f"unknown control_map {self.control_map!r}; choose from "
+                             f"{sorted(CONTROL_MAPS)}")
 
     @classmethod
     def paper(cls, **kw):
@@ -43,8 +56,8 @@ class ExtendedKoopmanModel(LiftedModel):
     Spanbauer & Hunter (2020), "Extended Koopman Models": g is input convex and h_z is a
     bounded, approximately invertible transformation of the control parameterized by the lifted
     state. An optimizer works on v = h_z(u) inside the box [-1, 1] (the image of the training
-    controls) and applies u = h_z^{-1}(v). ``control_map`` has ``encode``, ``decode`` and
-    :attr:`v_bounds`; ``dynamics(z, v)`` is convex in (z, v).
+    controls) and applies u = h_z^{-1}(v). ``control_map`` has ``encode`` and ``decode``, the
+    model has :attr:`v_bounds`, and ``dynamics(z, v)`` is convex in (z, v).
     """
 
     kind = "extended"
@@ -53,8 +66,12 @@ class ExtendedKoopmanModel(LiftedModel):
         super().__init__(config)
         self.dynamics = ConvexDynamics(config.n_z, config.n_u, config.icnn_width,
                                        config.icnn_depth, config.activation)
-        self.control_map = ControlMap(config.n_z, config.n_u, config.map_width,
-                                      config.map_depth, config.bound_decoder)
+        if config.control_map == "bounded":
+            self.control_map = BoundedControlMap(config.n_z, config.n_u, config.map_width,
+                                                 config.map_depth)
+        else:
+            self.control_map = ControlMap(config.n_z, config.n_u, config.map_width,
+                                          config.map_depth, config.bound_decoder)
 
     @property
     def v_bounds(self) -> tuple[float, float]:

@@ -63,6 +63,10 @@ class ConvexMPC(Controller):
                  derivatives: str = "numpy", max_violation: float = 1e-3):
         if model.kind not in ("convex", "extended"):
             raise ValueError(f"ConvexMPC needs a convex or extended model, got {model.kind!r}")
+        if model.kind == "extended" and not hasattr(model.control_map, "decoder"):
+            raise ValueError("ConvexMPC writes the paper's autoencoder control map into its "
+                             "program; this model's control_map is "
+                             f"{type(model.control_map).__name__}, which it does not support")
         super().__init__(target, c_max, history=model.history)
         self.kind = model.kind
         casadi()  # a clear ImportError before any work
