@@ -89,3 +89,19 @@ def test_configs_and_names():
         make_model("convex", "huge")
     with pytest.raises(ValueError, match="needs a ConvexConfig"):
         make_model("convex", KoopmanConfig.small())
+
+
+@pytest.mark.parametrize("kind", ["koopman", "convex", "extended"])
+def test_an_observed_head_is_the_last_observation_exactly(kind):
+    torch.manual_seed(0)
+    sizes = {"koopman": {}, "convex": {"icnn_width": 8},
+             "extended": {"icnn_width": 8, "map_width": 8}}[kind]
+    model = make_model(kind, "small", n_z=6, lift_width=8, lift_depth=1, observed_head=1,
+                       **sizes)
+    model.head_mean.fill_(0.3), model.head_scale.fill_(2.0)
+    y, u = torch.randn(5, 3, 1), torch.rand(5, 2, 1) * 2 - 1
+    z = model.lift(y, u)
+    assert z.shape == (5, 6)
+    torch.testing.assert_close(model.head(z)[:, 0], y[:, -1, 0])
+    with pytest.raises(ValueError, match="observed_head"):
+        make_model(kind, "small", observed_head=2)  # the double well observes one quantity

@@ -29,6 +29,10 @@ class ModelConfig:
         history: T, the number of past controls the lift sees (T + 1 observations).
         n_z: lifted dimension (the paper: 256).
         lift_width, lift_depth: the lifting ResNet (the paper: 512, 10).
+        observed_head: how many leading head quantities are the leading observations (the
+            double well's x is its y). Their lifted coordinates are the normalized last
+            observation, exactly, and the lifting network adds only the other coordinates
+            (0: the network lifts every coordinate, as in the paper).
     """
 
     n_y: int = 1
@@ -39,9 +43,13 @@ class ModelConfig:
     n_z: int = 256
     lift_width: int = 512
     lift_depth: int = 10
+    observed_head: int = 0
 
     def __post_init__(self):
         self.head = tuple(self.head)
+        if not 0 <= self.observed_head <= min(self.n_y, len(self.head)):
+            raise ValueError(f"observed_head ({self.observed_head}) must lie in 0..min(n_y, "
+                             f"len(head)) = 0..{min(self.n_y, len(self.head))}")
         if not 1 <= self.n_out <= len(self.head) <= self.n_z:
             raise ValueError(f"need 1 <= n_out ({self.n_out}) <= len(head) ({len(self.head)})"
                              f" <= n_z ({self.n_z})")
@@ -65,8 +73,8 @@ class LiftedModel(nn.Module):
         super().__init__()
         self.config = config
         c = config
-        self.lift_net = ResidualMLP((c.history + 1) * c.n_y + c.history * c.n_u, c.n_z,
-                                    c.lift_width, c.lift_depth)
+        self.lift_net = ResidualMLP((c.history + 1) * c.n_y + c.history * c.n_u,
+                                    c.n_z - c.observed_head, c.lift_width, c.lift_depth)
         self.register_buffer("y_mean", torch.zeros(c.n_y))
         self.register_buffer("y_scale", torch.ones(c.n_y))
         self.register_buffer("u_low", -torch.ones(c.n_u))
@@ -108,7 +116,12 @@ class LiftedModel(nn.Module):
         """phi: (B, T+1, n_y), (B, T, n_u) physical -> (B, n_z) lifted state."""
         y = (y_hist - self.y_mean) / self.y_scale  # (B, T+1, n_y)
         u = self.normalize_u(u_hist)  # (B, T, n_u)
-        return self.lift_net(torch.cat([y.flatten(1), u.flatten(1)], -1))  # (B, n_z)
+        z = self.lift_net(torch.cat([y.flatten(1), u.flatten(1)], -1))  # (B, n_z - k)
+        k = self.config.observed_head
+        if not k:
+            return z
+        observed = (y_hist[:, -1, :k] - self.head_mean[:k]) / self.head_scale[:k]  # (B, k)
+        return torch.cat([observed, z], -1)  # (B, n_z)
 
     def step(self, z: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """z' from z (B, n_z) and a physical control u (B, n_u)."""
