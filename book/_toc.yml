@@ -18,4 +18,5 @@ parts:
       - file: 07_mpc
   - caption: Back matter
     chapters:
+      - file: notation
       - file: bibliography
