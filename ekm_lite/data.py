@@ -18,7 +18,9 @@ import hashlib
 import json
 import os
 import tempfile
-from collections.abc import Callable
+import warnings
+import zipfile
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -172,16 +174,39 @@ def load_trajectories(path: Path) -> TrajectorySet:
         )
 
 
+# what reading a truncated or corrupt .npz file raises
+UNREADABLE = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile)
+
+
+def readable_npz(path: Path, keys: Iterable[str]) -> dict[str, np.ndarray] | None:
+    """The arrays ``keys`` of an .npz cache file, fully read; None if it is missing.
+
+    A file that exists but cannot be read (truncated, corrupt, missing a key) is reported with
+    a warning that names it and is removed, so the caller regenerates it.
+    """
+    path = Path(path)
+    if not path.exists():
+        return None
+    try:
+        with np.load(path) as f:
+            return {k: f[k] for k in keys}  # reading each member checks its CRC
+    except UNREADABLE as error:
+        warnings.warn(f"cache file {path} cannot be read ({type(error).__name__}: {error}); "
+                      "it is removed and generated again", RuntimeWarning, stacklevel=2)
+        path.unlink(missing_ok=True)
+        return None
+
+
 def cached(params: dict, make: Callable[[], TrajectorySet]) -> TrajectorySet:
-    """Return the cached trajectories for ``params``, generating and storing them if missing."""
+    """Return the cached trajectories for ``params``, generating and storing them if missing.
+
+    An unreadable cache file is reported (a warning with its path) and generated again.
+    """
     path = cache_dir() / f"{params.get('system', 'data')}-{cache_key(params)}.npz"
-    if path.exists():
-        try:
-            data = load_trajectories(path)
-            if data.params == json.loads(json.dumps(params, default=str)):
-                return data
-        except (OSError, ValueError, KeyError):
-            pass  # unreadable or stale: regenerate below
+    if readable_npz(path, ("y", "u", "head", "head_names", "params")) is not None:
+        data = load_trajectories(path)
+        if data.params == json.loads(json.dumps(params, default=str)):
+            return data  # a file for other parameters (a hash collision) is regenerated
     data = make()
     save_trajectories(path, data)
     return data

@@ -58,3 +58,18 @@ def test_atomic_write_leaves_nothing_half_written(tmp_path):
     assert not target.exists() and list(tmp_path.iterdir()) == []
     atomic_write(target, lambda tmp: tmp.write_bytes(b"done"))
     assert target.read_bytes() == b"done" and list(tmp_path.iterdir()) == [target]
+
+
+def test_a_truncated_cache_file_is_reported_with_its_path_and_regenerated(tmp_path, monkeypatch):
+    from ekm_lite.data import cache_dir
+    from ekm_lite.systems import DoubleWell
+
+    monkeypatch.setenv("EKM_LITE_CACHE", str(tmp_path))
+    make = lambda: DoubleWell().dataset(n_steps=400, n_chains=2, seed=5, progress=False)  # noqa
+    first = make()
+    (path,) = cache_dir().glob("*.npz")
+    path.write_bytes(path.read_bytes()[:100])  # truncated, as by a full disk or a killed copy
+    with pytest.warns(RuntimeWarning, match=f"cache file {path}.*generated again"):
+        again = make()
+    np.testing.assert_array_equal(again.y, first.y)
+    assert make().y.shape == first.y.shape  # the regenerated file reads back silently

@@ -29,7 +29,14 @@ import numpy as np
 from tqdm import tqdm
 
 from ekm_lite._checks import as_float_array, check_bounds
-from ekm_lite.data import TrajectorySet, atomic_write, cache_dir, cache_key, cached
+from ekm_lite.data import (
+    TrajectorySet,
+    atomic_write,
+    cache_dir,
+    cache_key,
+    cached,
+    readable_npz,
+)
 
 ABDUCTION_JOINTS = (0, 4, 8, 12)  # position control within the URDF limits (+-0.43 rad)
 HIP_KNEE_JOINTS = (1, 2, 5, 6, 9, 10, 13, 14)  # velocity control
@@ -250,7 +257,8 @@ class Quadruped:
         def make() -> TrajectorySet:
             seeds = np.random.SeedSequence(seed).spawn(n_chains)
             paths = [folder / f"chain-{k:04d}.npz" for k in range(n_chains)]
-            todo = [k for k in range(n_chains) if not paths[k].exists()]
+            keys = ("y", "u", "com", "tipped")
+            todo = [k for k in range(n_chains) if readable_npz(paths[k], keys) is None]
             bar = tqdm(total=n_chains, initial=n_chains - len(todo), disable=not progress,
                        desc="quadruped data", unit="chain")
             context = multiprocessing.get_context("spawn")  # fresh interpreters, no torch fork
@@ -263,8 +271,10 @@ class Quadruped:
             bar.close()
             chains = []  # the chunks stay in the cache folder; the assembled file is cached too
             for path in paths:
-                with np.load(path) as f:
-                    chains.append((f["y"], f["u"], f["com"], f["tipped"]))
+                chain = readable_npz(path, keys)
+                if chain is None:
+                    raise RuntimeError(f"chunk {path} could not be read after it was written")
+                chains.append(tuple(chain[k] for k in keys))
             y, u, com, tipped = (np.stack(a) for a in zip(*chains, strict=True))
             if tipped.any():  # the widened base exists to prevent this
                 warnings.warn(f"{int(tipped.sum())} of {tipped.size} states in the quadruped "
