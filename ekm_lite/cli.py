@@ -122,8 +122,9 @@ def cmd_train(args) -> None:
     ckpt = checkpoint_dir / f"{system.name}_{args.model}.ckpt"
     command = "ekm-lite " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     start = time.perf_counter()
+    init = Path(args.init).expanduser() if args.init else None
     result = train(model, data, cfg, checkpoint=ckpt, extra={"command": command},
-                   progress=not args.quiet, evaluate=learning_curve_probe(system))
+                   progress=not args.quiet, evaluate=learning_curve_probe(system), init=init)
     print(f"trained {args.model} in {time.perf_counter() - start:.0f} s; last log "
           f"{result.log[-1]}")
     if not args.export:
@@ -139,6 +140,11 @@ def cmd_train(args) -> None:
         "torch": torch.__version__, "final_losses": result.log[-1],
         "learning_curve": result.curve,
     }
+    first = torch.load(ckpt, map_location="cpu", weights_only=False)["extra"].get("init")
+    if first:  # a fine-tuned model: the card tells both stages
+        info["init"] = first
+        if first.get("wall_time") is not None:
+            info["wall_time_total_s"] = round(result.wall_time + first["wall_time"], 1)
     shipped = as_stored(result.model.cpu())
     info.update(measure(shipped, system, data))  # horizons of the stored (float16) weights
     export(shipped, path, info)
@@ -186,6 +192,8 @@ def main(argv: list[str] | None = None) -> None:
                    help="weight of the latent consistency term (0: the paper's loss)")
     t.add_argument("--consistency-steps", type=int, default=0,
                    help="rollout steps in that term, drawn at random each step (0: all)")
+    t.add_argument("--init", default=None, metavar="CHECKPOINT",
+                   help="start from the weights of this checkpoint (fine-tuning a converged run)")
     t.add_argument("--eval-every", type=int, default=0,
                    help="steps between learning-curve points (median horizons on the first "
                         f"{CURVE_WINDOWS} held-out windows)")

@@ -105,7 +105,7 @@ class TrainResult:
 
 
 class WindowSampler:
-    """Random training windows from a :class:`TrajectorySet`, as normalized-ready tensors."""
+    """Random training windows from a :class:`.TrajectorySet`, as normalized-ready tensors."""
 
     def __init__(self, data: TrajectorySet, history: int, max_rollout: int, device: str,
                  generator: torch.Generator):
@@ -214,7 +214,8 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
           checkpoint: str | Path | None = None, resume: bool = True, progress: bool = True,
           model_config: str = "small", extra: dict | None = None,
           stop_at: int | None = None,
-          evaluate: Callable[[LiftedModel], dict[str, float]] | None = None) -> TrainResult:
+          evaluate: Callable[[LiftedModel], dict[str, float]] | None = None,
+          init: str | Path | None = None) -> TrainResult:
     """Train a model on trajectories with the multi-step loss and the curriculum.
 
     Args:
@@ -229,6 +230,9 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
         extra: JSON-able metadata stored in the checkpoint (data parameters, the command).
         stop_at: stop (and checkpoint) after this step, as an interruption would; the same
             call without it resumes and finishes the schedule of ``config.steps``.
+        init: a checkpoint of a converged run to start from (fine-tuning): its weights, not
+            its optimizer or schedule. Its command, steps and wall time are kept in ``extra``
+            under "init", so a card tells both stages. Ignored when resuming.
         evaluate: called on the model (in eval mode, without gradients) every
             ``config.eval_every`` steps and at the end; its numbers, with the step and the
             training wall time so far, form the learning curve (``TrainResult.curve``).
@@ -255,6 +259,17 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
     data = TrajectorySet(data.y, data.u, head, model.config.head, data.params)
     model.set_normalization(data.y, data.u.reshape(-1, data.u.shape[-1]).min(0),
                             data.u.reshape(-1, data.u.shape[-1]).max(0), data.head)
+    extra = dict(extra or {})
+    if init is not None and not (checkpoint is not None and resume and Path(checkpoint).exists()):
+        first = torch.load(init, map_location="cpu", weights_only=False)
+        if first["kind"] != model.kind or first["model_config"] != model.config.to_dict():
+            raise ValueError(f"init checkpoint {init} holds another model ({first['kind']}, "
+                             f"{first['model_config']})")
+        model.load_state_dict(first["model"])
+        extra["init"] = {"checkpoint": str(init), "step": first["step"],
+                         "wall_time": first.get("wall_time"),
+                         "command": first["extra"].get("command"),
+                         "train_config": first["train_config"]}
     model.to(config.device)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     generator = torch.Generator().manual_seed(config.seed)
@@ -271,6 +286,7 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
         generator.set_state(state["generator"])
         start, log = state["step"], state["log"]
         curve = state["extra"].get("curve", [])
+        extra = {**state["extra"], **extra}
         earlier = state.get("wall_time")  # None: a checkpoint that did not record it
 
     sampler = WindowSampler(data, model.config.history, config.rollout_end, config.device,
@@ -281,7 +297,6 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
     end = config.total_steps if stop_at is None else min(stop_at, config.total_steps)
     elapsed = lambda: None if earlier is None else earlier + time.perf_counter() - began  # noqa
     consistency = config.consistency_steps if config.consistency_weight > 0 else None
-    extra = dict(extra or {})
 
     def evaluate_now(step: int) -> None:
         nonlocal began  # the training wall time leaves out the evaluations
@@ -343,9 +358,9 @@ def control_map_errors(model, data: TrajectorySet, n: int = 4096, seed: int = 0,
     Evaluated on the lifted states of ``n`` random observed histories, ``per_state`` controls
     each: for one control, a grid over [-1, 1]; for several, uniform random points of the whole
     box [-1, 1]^n_u (not its diagonal). Returns the worst-case and RMS round-trip errors
-    |h^-1(h(u)) - u| and |h(h^-1(v)) - v| and the largest excursion of h(u) (and, for a bounded
-    decoder, of h^-1(v)) outside [-1, 1]. The v side samples the whole v-box, or, for a map
-    with a state-dependent image (``image(z)``), that image.
+    ``|h^-1(h(u)) - u|`` and ``|h(h^-1(v)) - v|`` and the largest excursion of h(u) (and, for
+    a bounded decoder, of h^-1(v)) outside [-1, 1]. The v side samples the whole v-box, or, for
+    a map with a state-dependent image (``image(z)``), that image.
     """
     rng = np.random.default_rng(seed)
     T, n_u = model.history, model.config.n_u

@@ -115,3 +115,17 @@ def test_consistency_weight_reaches_the_objective_and_the_curve_is_recorded(data
     assert float(weighted_total(terms, cfg.weights(0))) == pytest.approx(7.0)
     polish = quick(steps=20, polish_steps=10, polish_weight=50.0)
     assert polish.weights(25)["cycle_u"] == 50.0 and polish.weights(5)["cycle_u"] == 1.0
+
+
+def test_init_starts_from_a_checkpoint_and_records_it(data, tmp_path):
+    first = tmp_path / "first.ckpt"
+    trained = train(fresh("koopman"), data, quick(steps=20), checkpoint=first,
+                    extra={"command": "stage one"}, progress=False).model
+    second = tmp_path / "second.ckpt"
+    tuned = train(fresh("koopman"), data, quick(steps=1, lr=0.0), checkpoint=second,
+                  init=first, progress=False).model  # lr 0: the weights stay the init's
+    torch.testing.assert_close(tuned.state_dict(), trained.state_dict())
+    recorded = torch.load(second, weights_only=False)["extra"]["init"]
+    assert recorded["command"] == "stage one" and recorded["step"] == 20
+    with pytest.raises(ValueError, match="holds another model"):
+        train(fresh("convex", icnn_width=8), data, quick(), init=first, progress=False)
