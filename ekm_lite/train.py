@@ -200,6 +200,17 @@ def save_checkpoint(path: Path, model: LiftedModel, optimizer, step: int, train:
     atomic_write(Path(path), lambda tmp: torch.save(state, tmp))
 
 
+def holds_model(state: dict, model: LiftedModel) -> bool:
+    """Whether a checkpoint holds a model of this kind and config (fields added to the config
+    after the checkpoint was written count with their defaults)."""
+    from ekm_lite.models import MODELS
+
+    if state["kind"] != model.kind:
+        return False
+    _, config_cls = MODELS[state["kind"]]
+    return config_cls(**state["model_config"]).to_dict() == model.config.to_dict()
+
+
 def build_from_checkpoint(state: dict) -> LiftedModel:
     """A model of the checkpoint's kind and config, with its weights."""
     from ekm_lite.models import MODELS
@@ -262,7 +273,7 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
     extra = dict(extra or {})
     if init is not None and not (checkpoint is not None and resume and Path(checkpoint).exists()):
         first = torch.load(init, map_location="cpu", weights_only=False)
-        if first["kind"] != model.kind or first["model_config"] != model.config.to_dict():
+        if not holds_model(first, model):
             raise ValueError(f"init checkpoint {init} holds another model ({first['kind']}, "
                              f"{first['model_config']})")
         model.load_state_dict(first["model"])
@@ -278,7 +289,7 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
     start, earlier = 0, 0.0
     if checkpoint is not None and resume and Path(checkpoint).exists():
         state = torch.load(checkpoint, map_location=config.device, weights_only=False)
-        if state["kind"] != model.kind or state["model_config"] != model.config.to_dict():
+        if not holds_model(state, model):
             raise ValueError(f"checkpoint {checkpoint} holds another model; delete it or pass "
                              "resume=False")
         model.load_state_dict(state["model"])
