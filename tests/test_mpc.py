@@ -83,13 +83,16 @@ def test_linear_qp_matches_riccati_when_no_constraint_is_active():
     weights, r = np.array([1.0, 0.5, 2.0, 1.0]), 0.1
     P = solve_discrete_are(A, B, np.diag(weights), r * np.eye(m))
     K = np.linalg.solve(r * np.eye(m) + B.T @ P @ B, B.T @ P @ A)
-    mpc = LinearMPC(A, B, np.zeros(n), np.eye(n), np.zeros(n), weights, np.zeros(n), r,
-                    u_max=100.0, horizon=8, terminal=P)
-    for _ in range(3):
-        z0 = rng.normal(size=n)
-        U = mpc.solve(z0)
-        assert np.abs(U).max() < 100  # no bound active
-        np.testing.assert_allclose(U[0], -K @ z0, atol=1e-6)
+    # the QP charges z_1..z_N with the stage weights, so the cost-to-go P at z_N needs only the
+    # terminal matrix P - Q on top: then the first move is the LQR gain's at any horizon
+    for horizon in (1, 2, 8):
+        mpc = LinearMPC(A, B, np.zeros(n), np.eye(n), np.zeros(n), weights, np.zeros(n), r,
+                        u_max=100.0, horizon=horizon, terminal=P - np.diag(weights))
+        for _ in range(3):
+            z0 = rng.normal(size=n)
+            U = mpc.solve(z0)
+            assert np.abs(U).max() < 100  # no bound active
+            np.testing.assert_allclose(U[0], -K @ z0, atol=1e-6)
 
 
 def test_linear_qp_respects_the_bound():
