@@ -38,16 +38,34 @@ sphinx:
     # buttons, and thebe put an unused CDN URL (declared twice: a console error) on every page.
     extensions: [sphinx_togglebutton, sphinx_copybutton, myst_nb, jupyter_book, sphinx_comments,
                  sphinx_external_toc, sphinx.ext.intersphinx, sphinx_design, sphinx_book_theme,
-                 sphinxcontrib.bibtex]
+                 sphinxcontrib.bibtex,
+                 # the API reference (api.md), from the docstrings (Google style: napoleon)
+                 sphinx.ext.autodoc, sphinx.ext.autosummary, sphinx.ext.napoleon]
     # Everything the pages load comes from the book itself: scripts/setup.sh puts these npm
     # packages into book/_vendor, served as a static path. (Not under _static: Jupyter Book
     # would add a <script> tag for every .js file it finds there. Keep book/ free of a
     # _static folder, or it globs this path too.)
-    html_static_path: [_vendor]
+    # _assets: the book's own script for the widget manager (widgets-setup.js says why).
+    html_static_path: [_vendor, _assets]
     mathjax_path: mathjax/tex-chtml.js
     nb_ipywidgets_js:
       require.js: {}
+      widgets-setup.js: {}
       html-manager/embed-amd.js: {}
     bibtex_reference_style: author_year
     nb_render_markdown_format: gfm  # tables in Markdown outputs (horizon tables)
     html_show_copyright: false
+    # pydata-sphinx-theme's template variable for the light/dark mode: unset, a first visit
+    # (nothing in localStorage) logged the console error "Got invalid theme mode".
+    html_context:
+      default_mode: auto
+    # The API reference (api.md) is one page: autosummary tables without :toctree:, each
+    # followed by automodule. No stub pages are generated: _toc.yml lists every page, and
+    # only_build_toc_files would leave generated ones out of the build anyway.
+    autosummary_generate: false
+    autodoc_member_order: bysource  # the order of __all__, or of the source
+    napoleon_numpy_docstring: false  # the docstrings are Google style
+    # The book builds offline, without intersphinx inventories: types from outside ekm_lite
+    # in signatures stay unlinked. Everything of ekm_lite's own must resolve (-n).
+    nitpick_ignore_regex:
+      - [py:class, "(numpy|np|torch|pathlib|collections\\.abc|matplotlib|ipywidgets)\\..*"]

@@ -18,5 +18,6 @@ parts:
       - file: 07_mpc
   - caption: Back matter
     chapters:
+      - file: api
       - file: notation
       - file: bibliography

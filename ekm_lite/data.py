@@ -2,7 +2,7 @@
 
 The convention shared by the whole project: a trajectory is observations y_0, y_1, ... and
 controls u_0, u_1, ..., where y_{k+1} is observed after applying u_k for one timestep. A window
-that starts at step s with history T and horizon n holds
+that starts at step s with history T and horizon n holds ::
 
     y_hist   = y_s .. y_{s+T}           (T+1, n_y)
     u_hist   = u_s .. u_{s+T-1}         (T,   n_u)

@@ -35,7 +35,7 @@ class Diagnosis:
     Attributes:
         error_q25, error_median, error_q75: (n,) quartiles over the windows of the largest
             absolute output error at each predicted step.
-        lift_error: head quantity -> {"median", "p90"} of |lifted - true| at time T (empty for
+        lift_error: head quantity -> {"median", "p90"} of ``|lifted - true|`` at time T (empty for
             a predictor without a lift).
         horizon: eps -> horizon statistics of the predictor itself.
         simulator_horizon: eps -> horizon statistics of the true simulator started from the

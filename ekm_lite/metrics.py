@@ -1,7 +1,7 @@
 """The valid prediction horizon and its statistics: arrays in, numbers out.
 
 The paper judges each model by eye on one trajectory ("predicts out to about 90 timesteps").
-Here the same idea is made a number per window and summarized over many held-out windows:
+Here the same idea is made a number per window and summarized over many held-out windows::
 
     horizon(window) = the number of leading predicted steps whose absolute error is <= eps,
 
@@ -26,7 +26,8 @@ def valid_horizon(prediction, truth, eps: float) -> np.ndarray:
         eps: error tolerance in the outputs' units (> 0).
 
     Returns:
-        (B,) int array: for each window, the count of leading steps with |error| <= eps.
+        For each window, the count of leading steps with ``|error| <= eps``, as a (B,) int
+        array.
 
     Example:
         >>> valid_horizon([[0.0, 0.05, 0.3, 0.0]], [[0.0, 0.0, 0.0, 0.0]], eps=0.1)

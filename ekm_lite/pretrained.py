@@ -19,6 +19,7 @@ from ekm_lite.models import MODELS, LiftedModel, make_model
 from ekm_lite.tables import markdown_table
 
 PRETRAINED_DIR = Path(__file__).parent / "pretrained"
+#: A label for each model kind, the order the tables list them in.
 LABELS = {"koopman": "traditional Koopman (deep lifting, linear dynamics)",
           "convex": "Convex Koopman (ICNN dynamics)",
           "extended": "Extended Koopman (ICNN + control map)"}

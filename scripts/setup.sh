@@ -45,3 +45,20 @@ if [ "$(cat "$stamp_js" 2>/dev/null)" != "$npm_pkgs" ]; then
   echo "$npm_pkgs" > "$VENDOR.tmp/.stamp"
   mv "$VENDOR.tmp" "$VENDOR"
 fi
+
+# Headless Chromium for the browser test of the built book (tests/browser, run by .ci/run): the
+# Debian packages chromium and chromium-driver (the driver matches the browser's version), and a
+# font. Installed only where they are missing and apt-get can be run (as root); else a hint.
+if [ ! -x /usr/bin/chromium ] || [ ! -x /usr/bin/chromedriver ]; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+    echo "setup: installing chromium and chromium-driver (apt-get) for the browser test"
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+      chromium chromium-driver fonts-liberation >/dev/null
+  else
+    echo "setup: no /usr/bin/chromium and /usr/bin/chromedriver: the browser test of the book" \
+         "(tests/browser) will skip. Install them: 'sudo apt-get install chromium" \
+         "chromium-driver' (Debian/Ubuntu); macOS: 'brew install --cask chromium chromedriver'," \
+         "then set EKM_CHROMIUM and EKM_CHROMEDRIVER."
+  fi
+fi

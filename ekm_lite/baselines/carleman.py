@@ -1,7 +1,7 @@
 """Carleman linearization: the Koopman idea with monomials as the lifting.
 
 Kowalski & Steeb (1991), "Nonlinear Dynamical Systems and Carleman Linearization". For a
-polynomial vector field dx/dt = f(x) + u g(x), every monomial m_a(x) = prod_i x_i^a_i obeys
+polynomial vector field dx/dt = f(x) + u g(x), every monomial m_a(x) = prod_i x_i^a_i obeys ::
 
     d m_a / dt = sum_i a_i x^(a - e_i) (f_i(x) + u g_i(x)),
 
@@ -35,7 +35,7 @@ def carleman_matrices(drift: list[Polynomial], control: list[Polynomial], order:
     """Truncated Carleman generators A, N for dx_i/dt = drift_i(x) + u control_i(x).
 
     Returns:
-        (exponents, A, N): the monomial basis and two (m, m) arrays such that
+        The tuple ``(exponents, A, N)``, the monomial basis and two (m, m) arrays such that
         d/dt monomials(x) ~= (A + u N) monomials(x).
     """
     n = len(drift)
@@ -59,15 +59,17 @@ class CarlemanDoubleWell:
     """Carleman linearization of the damped, forced double well, truncated at ``order``.
 
     The field is dx/dt = v, dv/dt = 4x - 4x^3 - gamma v + u, with gamma the damping rate the
-    discrete scheme implies (:attr:`DoubleWell.damping_rate`). Carleman is model based: it
+    discrete scheme implies (:attr:`.DoubleWell.damping_rate`). Carleman is model based: it
     knows the field, so it starts from the state recovered exactly from the history
-    (:meth:`DoubleWell.recover_state`), and its error is the truncation's alone (plus the small
+    (:meth:`.DoubleWell.recover_state`), and its error is the truncation's alone (plus the small
     gap between the continuous field and the paper's Euler scheme).
 
     Example:
         >>> import numpy as np
         >>> model = CarlemanDoubleWell(order=3)
-        >>> model.predict(-np.ones((1, 3, 1)), np.zeros((1, 2, 1)), np.zeros((1, 5, 1))).shape
+        >>> model.history   # the velocity is recovered from the last two positions
+        1
+        >>> model.predict(-np.ones((1, 2, 1)), np.zeros((1, 1, 1)), np.zeros((1, 5, 1))).shape
         (1, 5, 1)
     """
 

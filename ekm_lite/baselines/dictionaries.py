@@ -6,8 +6,10 @@ side; :class:`TimeDelay` builds the rows from a window's history in the first pl
 Example:
     >>> import numpy as np
     >>> lift = Identity() + Polynomial(degree=2, bias=True)
-    >>> lift.fit(np.zeros((4, 2))).transform(np.ones((1, 2))).shape
-    (1, 8)
+    >>> lift.fit(np.zeros((4, 2))).transform(np.ones((1, 2))).shape   # x, 1, and degree 2
+    (1, 6)
+    >>> lift.names(["a", "b"])
+    ['a', 'b', '1', 'a*a', 'a*b', 'b*b']
 """
 
 from __future__ import annotations
@@ -165,7 +167,7 @@ class TimeDelay:
 
     @property
     def history(self) -> int:
-        """The T of the predict convention: observations y_0..y_T are needed."""
+        """The T of the predict convention (observations y_0..y_T are needed)."""
         return self.delays
 
     def embed(self, y_hist: np.ndarray, u_hist: np.ndarray) -> np.ndarray:

@@ -5,7 +5,7 @@ extending dynamic mode decomposition"; Proctor, Brunton & Kutz (2016/2018) for t
 input; Korda & Mezic (2018), "Linear predictors for nonlinear dynamical systems", for the lifted
 linear predictor used here. The state at time k is a delay embedding d_k of the observation
 history, lifted by a dictionary to z_k = psi(d_k); a ridge regression over all observed pairs
-gives the linear model
+gives the linear model ::
 
     z_{k+1} = A z_k + B u_k,        y_k = C z_k,
 

@@ -5,6 +5,7 @@ from ekm_lite.models.convex import ConvexConfig, ConvexKoopmanModel
 from ekm_lite.models.extended import ExtendedConfig, ExtendedKoopmanModel
 from ekm_lite.models.koopman import KoopmanConfig, KoopmanModel
 
+#: The kinds :func:`make_model` builds, each with its model class and its config class.
 MODELS = {"koopman": (KoopmanModel, KoopmanConfig), "convex": (ConvexKoopmanModel, ConvexConfig),
           "extended": (ExtendedKoopmanModel, ExtendedConfig)}
 

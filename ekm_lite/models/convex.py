@@ -53,6 +53,7 @@ class ConvexDynamics(nn.Module):
             self.icnn.W_out.weight[:, :n_z].copy_(torch.eye(n_z))
 
     def forward(self, z: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        """z' = g(z, v): (B, n_z), (B, n_v) -> (B, n_z), convex in (z, v)."""
         return self.icnn(torch.cat([z, v], -1))  # (B, n_z), convex in (z, v)
 
 

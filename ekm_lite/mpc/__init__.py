@@ -21,9 +21,11 @@ from __future__ import annotations
 from ekm_lite.mpc.base import Controller, limit_threads
 from ekm_lite.mpc.tasks import TASKS, ClosedLoop, Task, run_closed_loop, stage_costs
 
+#: The controller kinds :func:`make_controller` builds.
 KINDS = ("nmpc", "koopman", "convex", "extended")
-# the shipped model each learned controller uses by default: the koopman QP is cheap at any
-# size; the ICNN controllers use compact models trained with rest starts (see their cards)
+#: The shipped model (system, kind) each learned controller uses by default. The koopman QP
+#: is cheap at any size; the ICNN controllers use compact models trained with rest starts (see
+#: their cards).
 DEFAULT_MODELS = {"koopman": ("double_well", "koopman"),
                   "convex": ("double_well_control", "convex"),
                   "extended": ("double_well_control", "extended")}

@@ -2,8 +2,8 @@
 
 A controller is called with the history a real one would have, positions y_0..y_T (T + 1, 1)
 and past forces u_0..u_{T-1} (T, 1), and returns the next force as a float inside
-[-c_max, c_max]. Subclasses implement :meth:`Controller.solve`; when a solve fails they fall
-back to the next force of their previous plan and say so in :attr:`Controller.status`.
+[-c_max, c_max]. Subclasses implement :meth:`.Controller.solve`; when a solve fails they fall
+back to the next force of their previous plan and say so in :attr:`.Controller.status`.
 """
 
 from __future__ import annotations
@@ -108,6 +108,11 @@ class Controller:
         return float(np.clip(u, -self.c_max, self.c_max))
 
     def solve(self, y_hist: np.ndarray, u_hist: np.ndarray) -> float:
+        """The next force from checked (T + 1, 1) positions and (T, 1) forces; sets ``status``.
+
+        Subclasses implement it; calling the controller checks the inputs, limits the threads
+        and clips the result to the bound.
+        """
         raise NotImplementedError
 
     def fallback(self) -> float:

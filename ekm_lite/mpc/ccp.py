@@ -8,8 +8,8 @@ constraint set (an equality with a convex function). Two convex programs bracket
   (z_{k+1} = g at the solution). That holds when the cost is non-decreasing in every lifted
   coordinate it charges and the dynamics are non-decreasing in z (pushing a state up never
   helps). A tracking cost such as (x - target)^2 is not monotone, so the solver lifts
-  unobserved coordinates above g wherever that lowers the cost: :func:`relaxation_gap`
-  measures by how much.
+  unobserved coordinates above g wherever that lowers the cost: the slack of
+  :meth:`ConvexPrograms.relaxation` (:attr:`ConvexPlan.slack`) measures by how much.
 * the **penalty convex-concave procedure** (Lipp & Boyd, 2016) keeps z_{k+1} >= g and replaces
   z_{k+1} <= g by z_{k+1} <= g(x^i) + J(x^i)(x - x^i) + s, the linearization at the current
   iterate (which under-estimates the convex g, so the constraint is a restriction), with
@@ -68,7 +68,7 @@ class ConvexPrograms:
         target, c_max: the task.
         horizon: N.
         state_weights: optional (n_z,) positive weights w: the cost becomes
-            sum_k w . z_k + R |u_k|^2 instead of the tracking cost. It is non-decreasing in
+            ``sum_k w . z_k + R |u_k|^2`` instead of the tracking cost. It is non-decreasing in
             every lifted state, so with dynamics non-decreasing in z (:func:`monotone_copy`)
             the relaxation is tight: the case where its optimum is the global one.
 
@@ -202,7 +202,7 @@ def monotone_copy(model: LiftedModel, contraction: float = 0.9) -> LiftedModel:
     """A copy of a Convex Koopman model whose ICNN is non-decreasing in the lifted state.
 
     The ICNN's hidden-to-hidden weights are already non-negative and softplus is increasing, so
-    making every weight that reads z non-negative (|W| on the z columns) makes each output
+    making every weight that reads z non-negative (``|W|`` on the z columns) makes each output
     non-decreasing in each z coordinate. Those columns are then scaled so that dg/dz, a
     non-negative matrix, has infinity norm at most ``contraction`` everywhere (a bound that
     uses act' <= 1), so rollouts stay bounded. A teaching device for the tight relaxation, not

@@ -5,7 +5,7 @@ equality z_{k+1} = g(z_k, v_k), g the trained ICNN, solved by IPOPT from the pre
 shifted by one step; the program and its derivatives are evaluated in numpy
 (:mod:`ekm_lite.mpc.nlp`). For the Convex Koopman model v is the normalized force;
 for the Extended Koopman model v = h_z(u), the applied force is u = h_z^{-1}(v) (the decoder),
-and the force bound becomes the nonlinear constraint |h_z^{-1}(v)| <= c_max: a task's bound
+and the force bound becomes the nonlinear constraint ``|h_z^{-1}(v)| <= c_max``: a task's bound
 is a state-dependent set in v, narrower than the v-box the model was trained on.
 
 Equality with a convex function is not a convex constraint, so IPOPT finds a local optimum.

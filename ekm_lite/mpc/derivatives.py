@@ -5,7 +5,7 @@ decoder, are *affine-elementwise* graphs: every hidden layer applies an elementw
 to an affine function of the input x and of all earlier hidden layers, and the output is affine
 in them. For such a graph the Hessian of a weighted output w . y has a closed form. With
 P_l = d pre_l / dx the Jacobian of layer l's pre-activation and delta_l = d(w . y) / d s_l the
-adjoint of its activations,
+adjoint of its activations, ::
 
     d^2 (w . y) / dx^2 = sum_l P_l^T diag(delta_l * act''(pre_l)) P_l,
 
@@ -44,7 +44,7 @@ def _silu(s):
     return s * e, e * (1 + s * (1 - e)), e * (1 - e) * (2 + s * (1 - 2 * e))
 
 
-# activation -> (act, act', act'') of a pre-activation array
+#: activation -> (act, act', act''), each a function of a pre-activation array.
 ACTIVATIONS = {"softplus": _softplus, "relu": _relu, "silu": _silu}
 
 
@@ -140,7 +140,7 @@ class AffineNet:
 
 @dataclass(frozen=True)
 class Linearization:
-    """An :class:`AffineNet` at a batch of inputs.
+    """An :class:`.AffineNet` at a batch of inputs.
 
     Attributes:
         value: y (B, n_out).

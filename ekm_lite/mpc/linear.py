@@ -19,7 +19,7 @@ from ekm_lite.mpc.tasks import Q_V, Q_X, R_U
 
 
 class LinearMPC:
-    """min sum_k |W (y_k - r)|^2 + R |u_k|^2 (+ z_N' P z_N) over |u_k| <= u_max, linear model.
+    """Linear model: ``min sum_k |W (y_k - r)|^2 + R |u_k|^2 (+ z_N' P z_N)``, ``|u_k| <= u_max``.
 
     The cost is a sum of squares of residuals affine in the stacked forces u = vec(U),
     ``M u + m(z0)``, with M constant and m(z0) the residuals of the free response, so the

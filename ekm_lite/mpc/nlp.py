@@ -1,7 +1,7 @@
 """The MPC program over lifted states, evaluated with its derivatives in numpy for IPOPT.
 
 Variables w = [z_1 .. z_N, v_0 .. v_{N-1}] (lifted states, transformed controls), parameter
-z_0. With x_k = (z_k, v_k) the input of step k,
+z_0. With x_k = (z_k, v_k) the input of step k, ::
 
     minimize    |S w + s(z_0)|^2  +  R sum_k |u_k|^2
     subject to  z_{k+1} - g(x_k) = 0                          (the ICNN step)
@@ -34,7 +34,7 @@ class LiftedProgram:
         decoder: the control map's decoder network (u_n = v + decoder(z, v)), or None for a
             Convex Koopman model (u_n = v).
         horizon: N.
-        C, d: rows of the lifted state giving (x, [v]) (see :func:`output_map`).
+        C, d: rows of the lifted state giving (x, [v]) (see :func:`.output_map`).
         target: the position to reach.
         scale: (a, c) with normalized control = a u + c.
         velocity: "head" (the second row of C) or "difference" ((x_k - x_{k-1}) / dt).
@@ -163,7 +163,7 @@ class LiftedProgram:
             np.concatenate(r), np.concatenate(c), self.n_g, self.n_w)
 
     def constraint_jacobian(self, w: np.ndarray, z0: np.ndarray) -> np.ndarray:
-        """The Jacobian's nonzeros in the order of :attr:`jacobian_sparsity` (CSC)."""
+        """The Jacobian's nonzeros in the order of ``jacobian_sparsity`` (CSC)."""
         at = self._linearized(w, z0)
         values = [-at["Jg"][self._jg_mask], np.ones(self.N * self.n_z)]
         if self.decoder is not None:

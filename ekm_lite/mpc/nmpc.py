@@ -2,7 +2,7 @@
 
 Multiple shooting over the exact discrete map (the paper's ten Euler substeps per step), so
 the only approximation is the finite horizon N. The state is recovered from the same history
-a learned controller sees (:meth:`DoubleWell.recover_state` solves the known one-step map for
+a learned controller sees (:meth:`.DoubleWell.recover_state` solves the known one-step map for
 the velocity). Each step starts IPOPT from the previous plan shifted by one step.
 """
 

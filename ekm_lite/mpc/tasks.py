@@ -2,11 +2,11 @@
 
 A task starts the particle at rest at x = -1 (the history a controller sees: T + 1 positions of
 -1 and T zero forces) and asks it to bring the particle to rest at ``target`` with forces
-|u| <= ``c_max`` over 150 steps of 0.1 s. The closed-loop cost is
+``|u| <= c_max`` over 150 steps of 0.1 s. The closed-loop cost is ::
 
     J = sum_{k=1..150} [(x_k - target)^2 + 0.1 v_k^2] + sum_{k=0..149} 0.01 u_k^2
 
-and a run succeeds when |x - target| < 0.05 and |v| < 0.05 on each of its last 10 steps.
+and a run succeeds when ``|x - target| < 0.05`` and ``|v| < 0.05`` on each of its last 10 steps.
 """
 
 from __future__ import annotations
@@ -43,6 +43,7 @@ class Task:
     best_cost: float | None = None
 
 
+#: The closed-loop tasks by name, A (well to well) and B (hilltop) at several force bounds.
 TASKS = {
     "A": Task("A: well to well, |u| <= 1", 1.0, 1.0, best_cost=89.12),
     "B": Task("B: hilltop, |u| <= 1", 0.0, 1.0, best_cost=17.60),
@@ -72,7 +73,7 @@ class ClosedLoop:
         forces: (steps,) applied forces.
         solve_times: (steps,) seconds the controller took for each force.
         cost: the closed-loop cost J.
-        success: at rest at the target (|x - target|, |v| < 0.05) on the last 10 steps.
+        success: at rest at the target (``|x - target|``, ``|v| < 0.05``) on the last 10 steps.
         arrival: first step from which the particle stays in that box to the end (None if not).
         clipped: how many returned forces the controller reported clipped to the bound.
     """

@@ -2,21 +2,21 @@
 
 The paper's map (:class:`ekm_lite.nets.control_map.ControlMap`) is an autoencoder trained to be
 invertible and to stay in range; both hold only approximately (about 1% RMS, with worst cases
-far larger). This map makes both exact. For each control coordinate, given the lifted state z,
+far larger). This map makes both exact. For each control coordinate, given the lifted state z, ::
 
     v_i = c_i(z) + r_i(z) * phi(u_i; beta_i(z)),      phi(u; beta) = tanh(beta u) / tanh(beta),
 
-with c_i = (1 - r_min) tanh(gamma_i) and r_i = r_min + (1 - r_min - |c_i|) sigmoid(rho_i), so
-|c_i| + r_i <= 1 and r_i >= r_min (the map never collapses the control's range to a point). phi maps
-[-1, 1] onto itself and is strictly increasing (nearly the identity for small beta, an S-curve
+with c_i = (1 - r_min) tanh(gamma_i) and r_i = r_min + (1 - r_min - ``|c_i|``) sigmoid(rho_i), so
+``|c_i| + r_i <= 1`` and r_i >= r_min (the map never collapses the control's range to a point). phi
+maps [-1, 1] onto itself and is strictly increasing (nearly the identity for small beta, an S-curve
 for large beta), so u_i -> v_i is strictly increasing, its image [c_i - r_i, c_i + r_i] lies in
-[-1, 1] for every z, and its inverse is closed form:
+[-1, 1] for every z, and its inverse is closed form::
 
     u_i = atanh(w tanh(beta_i)) / beta_i,      w = (v_i - c_i) / r_i.
 
-The image of the valid controls is a state-dependent box inside [-1, 1]^n_u (:meth:`image`), so
-an optimizer constrains v to that box. The coordinates are transformed independently (a
-diagonal map): the lifted dynamics, which see all of v, couple them.
+The image of the valid controls is a state-dependent box inside [-1, 1]^n_u
+(:meth:`.BoundedControlMap.image`), so an optimizer constrains v to that box. The coordinates are
+transformed independently (a diagonal map): the lifted dynamics, which see all of v, couple them.
 """
 
 from __future__ import annotations

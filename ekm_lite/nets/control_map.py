@@ -63,8 +63,8 @@ class ControlMap(nn.Module):
 
         Samples one random valid control u and one random valid transformed control v per
         lifted state in ``z`` (observed lifted states) and returns the mean squared cyclic
-        errors |h^-1(h(u)) - u|^2 and |h(h^-1(v)) - v|^2 and the quadratic out-of-bounds
-        penalty of h(u) (and, with ``bound_decoder``, of h^-1(v)) outside [-1, 1].
+        errors ``|h^-1(h(u)) - u|^2`` and ``|h(h^-1(v)) - v|^2`` and the quadratic
+        out-of-bounds penalty of h(u) (and, with ``bound_decoder``, of h^-1(v)) outside [-1, 1].
         """
         shape = (z.shape[0], self.n_u)
         # sampled on the CPU (the generator's device), then moved: the same draws on any device

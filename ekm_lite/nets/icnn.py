@@ -1,6 +1,6 @@
 """Input convex neural network: every output is a convex function of every input.
 
-Amos, Xu & Kolter (2017), "Input convex neural networks". Convexity holds by construction:
+Amos, Xu & Kolter (2017), "Input convex neural networks". Convexity holds by construction::
 
     s_1     = act(W_0 x + b_0)
     s_{l+1} = act(sum_{j<=l} U_{l,j} s_j + W_l x + b_l)        U_{l,j} >= 0
@@ -69,6 +69,7 @@ class ICNN(nn.Module):
         return F.softplus(raw)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, n_in) -> (B, n_out), every output convex in x."""
         hidden = [self.act(self.W[0](x))]  # (B, width)
         for k, raw in enumerate(self.U):
             s = torch.cat(hidden, -1) @ self.positive(raw).T  # (B, width), non-negative mix

@@ -37,6 +37,7 @@ class ResidualMLP(nn.Module):
             nn.init.zeros_(self.out.bias)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, n_in) -> (B, n_out)."""
         h = self.inp(x)  # (B, width)
         for layer in self.layers:
             h = h + self.act(layer(h))  # (B, width)

@@ -66,7 +66,7 @@ class DoubleWell:
 
     @property
     def damping_rate(self) -> float:
-        """Continuous damping rate implied by the scheme: -ln(decay) / dt (about 0.1005 1/s)."""
+        """Continuous damping rate implied by the scheme, -ln(decay) / dt (about 0.1005 1/s)."""
         return -math.log(self.decay) / self.dt
 
     def vector_field(self, state, u):
@@ -256,7 +256,7 @@ class DoubleWell:
 class RestStarts:
     """Low-amplitude forcing from rest: the states a controller of the double well visits.
 
-    The paper's data (|u| <= 5 after a burn-in) almost never holds still: its median speed is
+    The paper's data (``|u| <= 5`` after a burn-in) almost never holds still: its median speed is
     about 1.4. Every chain here starts at rest at a uniformly random position in
     [-x_range, x_range], without burn-in, under forces uniform in [-u_max, u_max]. Mixed into
     the paper's data (:func:`control_dataset`), it trains models for MPC; its held-out windows
@@ -298,12 +298,12 @@ class RestStarts:
 
 def control_dataset(n_steps: int = 500_000, seed: int = 0, rest_share: float = 0.5,
                     rest_chain: int = 500, cache: bool = True) -> TrajectorySet:
-    """Training data for control models: the paper's data mixed with :class:`RestStarts`.
+    """Training data for control models: the paper's data mixed with :class:`.RestStarts`.
 
     Args:
         n_steps: total steps.
         seed: data seed (the paper part uses ``seed``, the rest starts ``seed + 1000``).
-        rest_share: share of the steps that start from rest with |u| <= 1.
+        rest_share: share of the steps that start from rest with ``|u| <= 1``.
         rest_chain: length of each rest-start chain (short: many starts from rest).
 
     Returns:

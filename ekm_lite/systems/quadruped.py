@@ -117,7 +117,7 @@ class Quadruped:
         body_size: the widened body box (visual and collision), meters. The stock collision
             box is 0.05 x 0.25 x 0.19 m; see ``benchmarks/quadruped_data.py`` for the tip-over
             counts that chose 2 x 2. None: the stock file (for comparison).
-        joint_speed: velocity target of a hip or knee at |u| = 1 (the URDF allows 30 rad/s,
+        joint_speed: velocity target of a hip or knee at ``|u| = 1`` (the URDF allows 30 rad/s,
             which makes the robot jump).
         burn_in: random-control steps after the reset before a trajectory starts.
 
