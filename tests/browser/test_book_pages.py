@@ -223,6 +223,27 @@ def test_book_is_built():
     assert all(page in PAGES for page in SCREENSHOT_PAGES), f"{SCREENSHOT_PAGES} not all in {BOOK}"
 
 
+PAGE_LIMIT_MB = 3.0  # what a reader downloads for one page: its HTML and the images it shows
+
+
+def test_no_page_weighs_over_3_mb():
+    heavy = {}
+    for page in PAGES:
+        html = (BOOK / page).read_text(encoding="utf-8", errors="replace")
+        images = {BOOK / src for src in _local_images(html)}
+        size = (BOOK / page).stat().st_size + sum(p.stat().st_size for p in images if p.is_file())
+        if size > PAGE_LIMIT_MB * 2**20:
+            heavy[page] = round(size / 2**20, 1)
+    assert not heavy, f"pages over {PAGE_LIMIT_MB} MB (HTML plus images): {heavy}"
+
+
+def _local_images(html: str) -> list[str]:
+    import re
+
+    return [src for src in re.findall(r'<img[^>]+src="([^"#?]+)', html)
+            if not src.startswith(("data:", "http:", "https:"))]
+
+
 @pytest.mark.parametrize("page", PAGES or [None])  # no pages: one test that fails, not a skip
 def test_page(browser, page):
     if page is None:
