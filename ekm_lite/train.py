@@ -42,8 +42,9 @@ class TrainConfig:
         polish_steps: extra steps after ``steps`` (extended model) at the final learning rate
             and the longest rollout, with the control map's terms weighted ``polish_weight``:
             they tighten invertibility and bounds once the dynamics have converged.
-        consistency_weight: weight of the latent consistency term: mean over k of
-            ||z_k (rolled out) - lift(true history ending at k)||^2 (0: off, the paper's loss).
+        consistency_weight: weight of the latent consistency term: the mean over k = 1..n and
+            the n_z coordinates of (z_k (rolled out) - lift(true history ending at k))^2, that
+            is ||.||^2 / n_z (0: off, the paper's loss).
         consistency_steps: how many of the k = 1..n enter that term, drawn at random each step
             (0: all of them; fewer costs fewer extra lifts).
         eval_every: steps between learning-curve evaluations (0: none); see :func:`train`.
@@ -162,7 +163,8 @@ def losses(model: LiftedModel, batch, generator: torch.Generator | None = None,
 def latent_consistency(model: LiftedModel, z: torch.Tensor, y_hist, u_hist, u_future, y_future,
                        n_steps: int = 0, generator: torch.Generator | None = None
                        ) -> torch.Tensor:
-    """Mean of ||z_k - lift(history ending at k)||^2 over steps k (all, or ``n_steps`` random).
+    """Mean squared z_k - lift(history ending at k) over steps k (all, or ``n_steps`` random)
+    and the n_z coordinates: the mean of ``||.||^2 / n_z``.
 
     ``z`` (B, n+1, n_z) holds z_0 and the rolled-out z_1..z_n; the history that ends at step k
     is y_k..y_{T+k} with u_k..u_{T+k-1}, cut from the window's observations and controls.
