@@ -23,6 +23,7 @@ Both are built once in cvxpy with parameters (DPP) and solved with Clarabel.
 from __future__ import annotations
 
 import copy
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -85,6 +86,7 @@ class ConvexPrograms:
             raise ValueError(f"ConvexPrograms needs a convex model, got {model.kind!r}")
         cp = cvxpy()
         self.model, self.N, self.target, self.c_max = model, horizon, target, c_max
+        self.last_status: str | None = None  # the solver's status of the latest program
         n_z, n_u, N = model.config.n_z, model.config.n_u, horizon
         self._a, self._c = force_scaling(model, c_max)  # normalized = a u + c
         self.C, self.d = output_map(model, "head")
@@ -143,8 +145,11 @@ class ConvexPrograms:
         return self._g.linearize(X).jacobian  # (N, n_z, n_z + n_u)
 
     def _solve(self, problem) -> None:
-        with limit_threads():
+        with limit_threads(), warnings.catch_warnings():
+            # an inaccurate solve is accepted and reported in ``status``, not printed
+            warnings.filterwarnings("ignore", message="Solution may be inaccurate")
             problem.solve(solver="CLARABEL")
+        self.last_status = problem.status  # "optimal" or "optimal_inaccurate"
         if problem.status not in ("optimal", "optimal_inaccurate"):
             raise RuntimeError(f"convex program failed: {problem.status}")
 
