@@ -120,7 +120,7 @@ def cmd_train(args) -> None:
                       consistency_steps=args.consistency_steps, eval_every=args.eval_every)
     checkpoint_dir = Path(args.checkpoint_dir or cache_dir() / "checkpoints")
     ckpt = checkpoint_dir / f"{system.name}_{args.model}.ckpt"
-    command = "ekm-lite " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    command = "ekm-lite " + " ".join(shlex.quote(a) for a in args.argv)
     start = time.perf_counter()
     init = Path(args.init).expanduser() if args.init else None
     result = train(model, data, cfg, checkpoint=ckpt, extra={"command": command},
@@ -217,6 +217,7 @@ def main(argv: list[str] | None = None) -> None:
     e.add_argument("--model", required=True, choices=("koopman", "convex", "extended"))
     e.set_defaults(func=cmd_evaluate)
     args = parser.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # the command, for the card
     np.seterr(all="ignore")
     args.func(args)
 

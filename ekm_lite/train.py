@@ -202,6 +202,20 @@ def save_checkpoint(path: Path, model: LiftedModel, optimizer, step: int, train:
     atomic_write(Path(path), lambda tmp: torch.save(state, tmp))
 
 
+def control_box(data: TrajectorySet) -> tuple[np.ndarray, np.ndarray]:
+    """The box of controls a model is trained for: the system's own (+-``u_max`` in the data's
+    parameters) where it declares one, else the smallest box around the training controls.
+
+    With the system's box, a model trained on few steps still accepts every valid control
+    (held-out windows included); the data's extremes fall short of it by chance.
+    """
+    u = data.u.reshape(-1, data.u.shape[-1])
+    u_max = data.params.get("u_max")
+    if u_max is not None:
+        return np.full(u.shape[-1], -float(u_max)), np.full(u.shape[-1], float(u_max))
+    return u.min(0), u.max(0)
+
+
 def holds_model(state: dict, model: LiftedModel) -> bool:
     """Whether a checkpoint holds a model of this kind and config (fields added to the config
     after the checkpoint was written count with their defaults)."""
@@ -270,8 +284,7 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
                          f"head {data.head_names}")
     head = data.head[..., : len(model.config.head)]
     data = TrajectorySet(data.y, data.u, head, model.config.head, data.params)
-    model.set_normalization(data.y, data.u.reshape(-1, data.u.shape[-1]).min(0),
-                            data.u.reshape(-1, data.u.shape[-1]).max(0), data.head)
+    model.set_normalization(data.y, *control_box(data), data.head)
     extra = dict(extra or {})
     if init is not None and not (checkpoint is not None and resume and Path(checkpoint).exists()):
         first = torch.load(init, map_location="cpu", weights_only=False)

@@ -1,0 +1,49 @@
+"""The command line end to end on a tiny model: train (resumable), export, load, evaluate."""
+
+import json
+
+import pytest
+
+from ekm_lite import cli, pretrained
+
+
+@pytest.fixture
+def package_dir(tmp_path, monkeypatch):
+    """Exports go to a temporary folder instead of the package's pretrained/."""
+    folder = tmp_path / "pretrained"
+    folder.mkdir()
+    monkeypatch.setattr(pretrained, "PRETRAINED_DIR", folder)
+    monkeypatch.setattr(cli, "PRETRAINED_DIR", folder)
+    return folder
+
+
+def test_train_export_load_evaluate(package_dir, tmp_path, capsys):
+    tiny = ["train", "double-well", "--model", "extended", "--set", "n_z=6",
+            "--set", "lift_width=8", "--set", "lift_depth=1", "--set", "icnn_width=8",
+            "--set", "map_width=8", "--steps", "4", "--batch", "8", "--rollout", "3", "4",
+            "--data-steps", "4000", "--threads", "1", "--consistency-weight", "0.5",
+            "--eval-every", "2", "--quiet", "--checkpoint-dir", str(tmp_path / "ckpt")]
+    cli.main(tiny + ["--export"])
+    card = json.loads((package_dir / "double_well_extended.json").read_text())
+    assert card["command"].startswith("ekm-lite train double-well --model extended")
+    assert card["train_config"]["consistency_weight"] == 0.5
+    assert [p["step"] for p in card["learning_curve"]] == [2, 4]
+    assert card["stats_eps0.1"]["n"] == 1000 and "control_map" in card
+    model = pretrained.load_pretrained("double_well", "extended")
+    assert model.config.n_z == 6 and not model.training
+    capsys.readouterr()
+    cli.main(["evaluate", "double-well", "--model", "extended"])
+    out = capsys.readouterr().out
+    assert f"median {card['stats_eps0.1']['median']:.1f}" in out
+
+    # a second stage starts from the first one's checkpoint, and its card tells both
+    cli.main(tiny[:-2] + ["--checkpoint-dir", str(tmp_path / "ckpt2"), "--init",
+                          str(tmp_path / "ckpt" / "double_well_extended.ckpt"), "--export"])
+    card = json.loads((package_dir / "double_well_extended.json").read_text())
+    assert card["init"]["step"] == 4 and card["init"]["command"].endswith("--export")
+
+
+def test_unknown_choices_are_refused(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["train", "double-well", "--model", "spline"])
+    assert "invalid choice" in capsys.readouterr().err
