@@ -9,7 +9,9 @@ from ekm_lite import cli, pretrained
 
 @pytest.fixture
 def package_dir(tmp_path, monkeypatch):
-    """Exports go to a temporary folder instead of the package's pretrained/."""
+    """Exports go to a temporary folder instead of the package's pretrained/, and data to a
+    cache of this test's own (other tests count the files in the session's cache)."""
+    monkeypatch.setenv("EKM_LITE_CACHE", str(tmp_path / "cache"))
     folder = tmp_path / "pretrained"
     folder.mkdir()
     monkeypatch.setattr(pretrained, "PRETRAINED_DIR", folder)
