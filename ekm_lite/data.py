@@ -167,11 +167,15 @@ def save_trajectories(path: Path, data: TrajectorySet) -> None:
 def load_trajectories(path: Path) -> TrajectorySet:
     """Read a file written by :func:`save_trajectories`."""
     with np.load(path) as f:
-        return TrajectorySet(
-            y=f["y"], u=f["u"], head=f["head"],
-            head_names=tuple(str(n) for n in f["head_names"]),
-            params=json.loads(str(f["params"])),
-        )
+        return _trajectories(f)
+
+
+def _trajectories(f) -> TrajectorySet:
+    return TrajectorySet(
+        y=f["y"], u=f["u"], head=f["head"],
+        head_names=tuple(str(n) for n in f["head_names"]),
+        params=json.loads(str(f["params"])),
+    )
 
 
 # what reading a truncated or corrupt .npz file raises
@@ -203,8 +207,9 @@ def cached(params: dict, make: Callable[[], TrajectorySet]) -> TrajectorySet:
     An unreadable cache file is reported (a warning with its path) and generated again.
     """
     path = cache_dir() / f"{params.get('system', 'data')}-{cache_key(params)}.npz"
-    if readable_npz(path, ("y", "u", "head", "head_names", "params")) is not None:
-        data = load_trajectories(path)
+    stored = readable_npz(path, ("y", "u", "head", "head_names", "params"))
+    if stored is not None:  # read once: the arrays it checked are the data
+        data = _trajectories(stored)
         if data.params == json.loads(json.dumps(params, default=str)):
             return data  # a file for other parameters (a hash collision) is regenerated
     data = make()

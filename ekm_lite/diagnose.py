@@ -8,9 +8,10 @@ tell them apart:
   from a step-0 offset points at the lift, a jump after the trained rollout length at the
   dynamics leaving the region training visited;
 - the lift's step-0 error in each head quantity, against the true state at time T;
-- the horizon of the *true* simulator started from the state the lift reads off the history:
-  the best any dynamics could do from that lift. A model far below it is limited by its
-  dynamics; a model near it, by its lift.
+- the horizon of the *true* simulator started from the head quantities the lift reads off the
+  history: what exact dynamics could do from that read-out. A model far below it is limited by
+  its dynamics; a model near it, by its lift. (A model whose dynamics use more of its lifted
+  state than the head can exceed it: then the row is a lower bound on what the lift knows.)
 """
 
 from __future__ import annotations
