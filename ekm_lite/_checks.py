@@ -7,9 +7,24 @@ inside numpy or torch.
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Sequence
 
 import numpy as np
+
+
+def optional_import(module: str, extra: str):
+    """Import an optional dependency, or raise an ImportError that says how to install it.
+
+    Args:
+        module: the module's import name (``"casadi"``).
+        extra: the ``ekm_lite`` extra that installs it (``"mpc"``).
+    """
+    try:
+        return importlib.import_module(module)
+    except ImportError as err:  # pragma: no cover - depends on the environment
+        raise ImportError(f"ekm_lite needs the optional dependency {module!r} here: "
+                          f"pip install 'ekm_lite[{extra}]'") from err
 
 
 def as_float_array(name: str, value, ndim: int, last: int | None = None) -> np.ndarray:

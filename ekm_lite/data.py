@@ -93,6 +93,37 @@ def window_starts(length: int, history: int, horizon: int, stride: int | None = 
     return np.arange(0, length - span + 1, stride)
 
 
+def window_index(starts, history: int, horizon: int = 0):
+    """The time indices of the windows that start at ``starts`` (W,): ``(obs, ctl)``.
+
+    The one place a window is sliced, under the module's convention: ``obs`` (W, T+n+1) indexes
+    the observations y_s..y_{s+T+n} of each window and ``ctl`` (W, T+n) its controls
+    u_s..u_{s+T+n-1}, so ``obs[:, :T+1]`` is the history's observations and ``obs[:, T+1:]``
+    the predicted steps, ``ctl[:, :T]`` the history's controls and ``ctl[:, T:]`` the future
+    ones. ``horizon=0`` gives the history alone.
+
+    Args:
+        starts: start steps, a numpy array or a torch tensor; the indices are of the same kind
+            (and on the same device).
+        history: T.
+        horizon: n.
+
+    Example:
+        >>> obs, ctl = window_index(np.array([0, 10]), history=2, horizon=3)
+        >>> obs[1].tolist(), ctl[1].tolist()
+        ([10, 11, 12, 13, 14, 15], [10, 11, 12, 13, 14])
+    """
+    span = history + horizon
+    if isinstance(starts, np.ndarray):
+        steps = np.arange(span + 1)
+    else:  # a torch tensor (this module does not import torch otherwise)
+        import torch
+
+        steps = torch.arange(span + 1, device=starts.device)
+    obs = starts[:, None] + steps  # (W, T+n+1)
+    return obs, obs[:, :span]
+
+
 def make_windows(
     data: TrajectorySet, history: int, horizon: int, stride: int | None = None
 ) -> Windows:
@@ -103,19 +134,17 @@ def make_windows(
             f"trajectories of {data.u.shape[1]} steps are too short for history {history} "
             f"+ horizon {horizon}"
         )
-    obs = starts[:, None] + np.arange(history + 1)  # (W, T+1)
-    ctl = starts[:, None] + np.arange(history + horizon)  # (W, T+n)
-    fut = starts[:, None] + history + 1 + np.arange(horizon)  # (W, n)
+    obs, ctl = window_index(starts, history, horizon)  # (W, T+n+1), (W, T+n)
 
     def gather(a: np.ndarray, idx: np.ndarray) -> np.ndarray:  # (C, L, d) -> (C*W, len, d)
         return a[:, idx].reshape(-1, idx.shape[1], a.shape[-1])
 
     u = gather(data.u, ctl)
     return Windows(
-        y_hist=gather(data.y, obs),
+        y_hist=gather(data.y, obs[:, : history + 1]),
         u_hist=u[:, :history],
         u_future=u[:, history:],
-        head=gather(data.head, fut),
+        head=gather(data.head, obs[:, history + 1:]),
     )
 
 

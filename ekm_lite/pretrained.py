@@ -15,7 +15,7 @@ from pathlib import Path
 import torch
 
 from ekm_lite.data import atomic_write
-from ekm_lite.models import MODELS, LiftedModel, make_model
+from ekm_lite.models import LiftedModel, model_from_state
 from ekm_lite.tables import markdown_table
 
 PRETRAINED_DIR = Path(__file__).parent / "pretrained"
@@ -62,7 +62,8 @@ def load_pretrained(system: str, kind: str) -> LiftedModel:
     """A shipped model, ready to use (eval mode, CPU, float32).
 
     Args:
-        system: "double_well" (the quadruped follows in a later chapter).
+        system: "double_well", "double_well_control" (the control models of chapter 7) or
+            "quadruped" (chapter 6); :func:`available` lists what ships.
         kind: "koopman", "convex" or "extended".
 
     Raises:
@@ -77,12 +78,9 @@ def load_pretrained(system: str, kind: str) -> LiftedModel:
 
 
 def load_file(path: Path, info: dict) -> LiftedModel:
-    """Build the card's model and load weights from ``path``."""
-    _, config_cls = MODELS[info["kind"]]
-    model = make_model(info["kind"], config_cls(**info["model_config"]))
+    """Build the card's model and load weights from ``path`` (eval mode, CPU, float32)."""
     state = torch.load(path, map_location="cpu", weights_only=True)
-    model.load_state_dict({k: v.float() for k, v in state.items()})
-    return model.eval()
+    return model_from_state(info["kind"], info["model_config"], state).eval()
 
 
 def as_stored(model: LiftedModel) -> LiftedModel:

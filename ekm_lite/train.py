@@ -5,7 +5,9 @@ rollout, n raised from 10 to 25 during training, plus, for the Extended Koopman 
 cyclic-consistency terms and the out-of-bounds penalty of the control map, each reported on its
 own. An optional latent consistency term (Lusch, Kutz & Brunton 2018) ties every rolled-out
 lifted state z_k to the lift of the true history that ends at step k, so rollouts stay where the
-lift puts them. Adam with a cosine learning-rate decay; seeded, CPU by default.
+lift puts them. :func:`objective` is the whole loss, terms and weights in one place;
+:func:`train` is the loop around it. Adam with a cosine learning-rate decay; seeded, CPU by
+default.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -20,8 +23,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ekm_lite.data import TrajectorySet, atomic_write
-from ekm_lite.models import LiftedModel, make_model
+from ekm_lite.data import TrajectorySet, atomic_write, window_index
+from ekm_lite.models import LiftedModel, make_model, model_from_state
 
 
 @dataclass
@@ -126,16 +129,16 @@ class WindowSampler:
         c = torch.randint(self.y.shape[0], (batch,), generator=self.generator).to(device)
         s = torch.randint(self.n_starts, (batch,), generator=self.generator).to(device)
         T = self.T
-        obs = s[:, None] + torch.arange(T + n + 1, device=device)  # (B, T+n+1)
-        ctl = s[:, None] + torch.arange(T + n, device=device)  # (B, T+n)
-        hd = s[:, None] + T + torch.arange(n + 1, device=device)  # (B, n+1): head at T..T+n
-        y, u, h = self.y[c[:, None], obs], self.u[c[:, None], ctl], self.head[c[:, None], hd]
+        obs, ctl = window_index(s, T, n)  # (B, T+n+1), (B, T+n)
+        y, u = self.y[c[:, None], obs], self.u[c[:, None], ctl]
+        h = self.head[c[:, None], obs[:, T:]]  # (B, n+1): the head at T..T+n
         return y[:, : T + 1], u[:, :T], u[:, T:], h, y[:, T + 1:]
 
 
 def losses(model: LiftedModel, batch, generator: torch.Generator | None = None,
            consistency_steps: int | None = None) -> dict[str, torch.Tensor]:
-    """The training terms on one batch (normalized head units), each unweighted.
+    """The training terms on one batch (normalized head units), each unweighted
+    (:func:`objective` weights and sums them).
 
     Args:
         model: the model being trained.
@@ -189,6 +192,26 @@ def weighted_total(terms: dict[str, torch.Tensor], weights: dict[str, float]) ->
     return sum(weights[name] * value for name, value in terms.items())
 
 
+def objective(model: LiftedModel, batch, config: TrainConfig, step: int,
+              generator: torch.Generator | None = None
+              ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """The loss :func:`train` minimizes at ``step``, and the terms it is made of.
+
+    The whole loss reads here: the terms of :func:`losses` on ``batch`` (the head over the
+    rollout; the latent consistency term when ``config.consistency_weight > 0``, over
+    ``config.consistency_steps`` of the rollout steps; the control map's two cyclic terms and
+    its bound term for the extended model), each times its weight at this step
+    (:meth:`TrainConfig.weights`: ``cycle_weight`` and ``bounds_weight``, both
+    ``polish_weight`` during the polish steps), summed by :func:`weighted_total`.
+
+    Returns:
+        ``(total, terms)``: the objective to minimize, and the unweighted terms (the log's).
+    """
+    consistency = config.consistency_steps if config.consistency_weight > 0 else None
+    terms = losses(model, batch, generator, consistency)
+    return weighted_total(terms, config.weights(step)), terms
+
+
 def save_checkpoint(path: Path, model: LiftedModel, optimizer, step: int, train: TrainConfig,
                     generator: torch.Generator, log: list, extra: dict | None = None,
                     wall_time: float | None = None) -> None:
@@ -228,13 +251,108 @@ def holds_model(state: dict, model: LiftedModel) -> bool:
 
 
 def build_from_checkpoint(state: dict) -> LiftedModel:
-    """A model of the checkpoint's kind and config, with its weights."""
-    from ekm_lite.models import MODELS
+    """A model of the checkpoint's kind and config, with its weights
+    (:func:`ekm_lite.models.model_from_state`)."""
+    return model_from_state(state["kind"], state["model_config"], state["model"])
 
-    _, config_cls = MODELS[state["kind"]]
-    model = make_model(state["kind"], config_cls(**state["model_config"]))
+
+def _prepared(model: LiftedModel | str, data: TrajectorySet, model_config: str
+              ) -> tuple[LiftedModel, TrajectorySet]:
+    """The model (built from its kind with the data's sizes) and the data cut to its head, with
+    the model's normalization set from the data."""
+    if isinstance(model, str):
+        model = make_model(model, model_config, n_y=data.y.shape[-1], n_u=data.u.shape[-1],
+                           head=data.head_names)
+    if len(model.config.head) > data.head.shape[-1] or (
+            tuple(data.head_names[: len(model.config.head)]) != model.config.head):
+        raise ValueError(f"model head {model.config.head} is not the start of the data's "
+                         f"head {data.head_names}")
+    head = data.head[..., : len(model.config.head)]
+    data = TrajectorySet(data.y, data.u, head, model.config.head, data.params)
+    model.set_normalization(data.y, *control_box(data), data.head)
+    return model, data
+
+
+def _load_init(model: LiftedModel, init: str | Path) -> dict:
+    """Load the weights of a converged run's checkpoint; what ``extra["init"]`` records of it."""
+    first = torch.load(init, map_location="cpu", weights_only=False)
+    if not holds_model(first, model):
+        raise ValueError(f"init checkpoint {init} holds another model ({first['kind']}, "
+                         f"{first['model_config']})")
+    model.load_state_dict(first["model"])
+    return {"checkpoint": str(init), "step": first["step"], "wall_time": first.get("wall_time"),
+            "command": first["extra"].get("command"), "train_config": first["train_config"]}
+
+
+@dataclass
+class _Run:
+    """What a training run carries from checkpoint to checkpoint besides the weights."""
+
+    extra: dict
+    start: int = 0
+    log: list[dict] = field(default_factory=list)
+    curve: list[dict] = field(default_factory=list)
+    earlier: float | None = 0.0  # wall time of earlier runs (None: a checkpoint without it)
+
+
+def _resume(checkpoint: str | Path, model: LiftedModel, optimizer, generator: torch.Generator,
+            device: str, extra: dict) -> _Run:
+    """Load model, optimizer and sampler state from ``checkpoint``; the run it continues."""
+    state = torch.load(checkpoint, map_location=device, weights_only=False)
+    if not holds_model(state, model):
+        raise ValueError(f"checkpoint {checkpoint} holds another model; delete it or pass "
+                         "resume=False")
     model.load_state_dict(state["model"])
-    return model
+    optimizer.load_state_dict(state["optimizer"])
+    generator.set_state(state["generator"])
+    return _Run(extra={**state["extra"], **extra}, start=state["step"], log=state["log"],
+                curve=state["extra"].get("curve", []), earlier=state.get("wall_time"))
+
+
+class _Clock:
+    """The training wall time: earlier runs' plus this one's, evaluations left out."""
+
+    def __init__(self, earlier: float | None):
+        self.earlier, self.began = earlier, time.perf_counter()
+
+    def this_run(self) -> float:
+        return time.perf_counter() - self.began
+
+    def elapsed(self) -> float | None:
+        """Over all runs; None where an earlier run's wall time is unknown."""
+        return None if self.earlier is None else self.earlier + self.this_run()
+
+    @contextmanager
+    def paused(self):
+        took = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.began += time.perf_counter() - took
+
+
+def _descend(model: LiftedModel, optimizer, total: torch.Tensor, grad_clip: float,
+             step: int) -> None:
+    """One clipped gradient step on the objective."""
+    if not torch.isfinite(total):
+        raise FloatingPointError(f"loss became {total.item()} at step {step}")
+    optimizer.zero_grad(set_to_none=True)
+    total.backward()
+    torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
+    optimizer.step()
+
+
+def _evaluate(model: LiftedModel, evaluate, step: int, run: _Run, clock: _Clock) -> None:
+    """A point of the learning curve (once per step), off the training clock."""
+    if evaluate is None or any(point["step"] == step for point in run.curve):
+        return
+    with clock.paused():
+        model.eval()
+        with torch.no_grad():
+            point = {"step": step, "wall_s": clock.elapsed(), **evaluate(model)}
+        model.train()
+    run.curve.append(point)
+    run.extra["curve"] = run.curve
 
 
 def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | None = None,
@@ -275,106 +393,58 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
     if config.threads:
         torch.set_num_threads(config.threads)
     torch.manual_seed(config.seed)
-    if isinstance(model, str):
-        model = make_model(model, model_config, n_y=data.y.shape[-1], n_u=data.u.shape[-1],
-                           head=data.head_names)
-    if len(model.config.head) > data.head.shape[-1] or (
-            tuple(data.head_names[: len(model.config.head)]) != model.config.head):
-        raise ValueError(f"model head {model.config.head} is not the start of the data's "
-                         f"head {data.head_names}")
-    head = data.head[..., : len(model.config.head)]
-    data = TrajectorySet(data.y, data.u, head, model.config.head, data.params)
-    model.set_normalization(data.y, *control_box(data), data.head)
-    extra = dict(extra or {})
-    if init is not None and not (checkpoint is not None and resume and Path(checkpoint).exists()):
-        first = torch.load(init, map_location="cpu", weights_only=False)
-        if not holds_model(first, model):
-            raise ValueError(f"init checkpoint {init} holds another model ({first['kind']}, "
-                             f"{first['model_config']})")
-        model.load_state_dict(first["model"])
-        extra["init"] = {"checkpoint": str(init), "step": first["step"],
-                         "wall_time": first.get("wall_time"),
-                         "command": first["extra"].get("command"),
-                         "train_config": first["train_config"]}
+    model, data = _prepared(model, data, model_config)
+    resuming = checkpoint is not None and resume and Path(checkpoint).exists()
+    run = _Run(extra=dict(extra or {}))
+    if init is not None and not resuming:
+        run.extra["init"] = _load_init(model, init)
     model.to(config.device)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     generator = torch.Generator().manual_seed(config.seed)
-    log: list[dict] = []
-    curve: list[dict] = []
-    start, earlier = 0, 0.0
-    if checkpoint is not None and resume and Path(checkpoint).exists():
-        state = torch.load(checkpoint, map_location=config.device, weights_only=False)
-        if not holds_model(state, model):
-            raise ValueError(f"checkpoint {checkpoint} holds another model; delete it or pass "
-                             "resume=False")
-        model.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        generator.set_state(state["generator"])
-        start, log = state["step"], state["log"]
-        curve = state["extra"].get("curve", [])
-        extra = {**state["extra"], **extra}
-        earlier = state.get("wall_time")  # None: a checkpoint that did not record it
-
+    if resuming:
+        run = _resume(checkpoint, model, optimizer, generator, config.device, run.extra)
     sampler = WindowSampler(data, model.config.history, config.rollout_end, config.device,
                             generator)
     model.train()
-    began = time.perf_counter()
-    running: dict[str, float] = {}
+    clock = _Clock(run.earlier)
     end = config.total_steps if stop_at is None else min(stop_at, config.total_steps)
-    elapsed = lambda: None if earlier is None else earlier + time.perf_counter() - began  # noqa
-    consistency = config.consistency_steps if config.consistency_weight > 0 else None
 
-    def evaluate_now(step: int) -> None:
-        nonlocal began  # the training wall time leaves out the evaluations
-        if evaluate is None or any(point["step"] == step for point in curve):
-            return
-        took = time.perf_counter()
-        model.eval()
-        with torch.no_grad():
-            point = {"step": step, "wall_s": elapsed(), **evaluate(model)}
-        model.train()
-        curve.append(point)
-        extra["curve"] = curve
-        began += time.perf_counter() - took
-    bar = tqdm(range(start, end), initial=start, total=config.total_steps,
+    def save(step: int) -> None:
+        save_checkpoint(checkpoint, model, optimizer, step, config, generator, run.log,
+                        run.extra, clock.elapsed())
+
+    running: dict[str, float] = {}  # the terms summed since the last log entry
+    bar = tqdm(range(run.start, end), initial=run.start, total=config.total_steps,
                disable=not progress, desc=f"train {model.kind}", unit="step")
     for step in bar:
         for group in optimizer.param_groups:
             group["lr"] = config.learning_rate(step)
         n = config.rollout_length(step)
-        terms = losses(model, sampler.sample(config.batch, n), generator, consistency)
-        total = weighted_total(terms, config.weights(step))
-        if not torch.isfinite(total):
-            raise FloatingPointError(f"loss became {total.item()} at step {step}")
-        optimizer.zero_grad(set_to_none=True)
-        total.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
-        optimizer.step()
+        total, terms = objective(model, sampler.sample(config.batch, n), config, step, generator)
+        _descend(model, optimizer, total, config.grad_clip, step)
         for key, value in terms.items():
             running[key] = running.get(key, 0.0) + value.item()
         if (step + 1) % config.log_every == 0 or step + 1 == config.total_steps:
             count = (step % config.log_every) + 1
             entry = {"step": step + 1, "rollout": n, "lr": config.learning_rate(step),
                      **{k: v / count for k, v in running.items()}}
-            log.append(entry)
+            run.log.append(entry)
             running = {}
             bar.set_postfix({k: f"{v:.2e}" for k, v in entry.items() if k not in ("step",)})
         if config.eval_every and (step + 1) % config.eval_every == 0:
-            evaluate_now(step + 1)
+            _evaluate(model, evaluate, step + 1, run, clock)
         if checkpoint is not None and config.checkpoint_every and \
                 (step + 1) % config.checkpoint_every == 0:
-            save_checkpoint(checkpoint, model, optimizer, step + 1, config, generator, log, extra,
-                            elapsed())
+            save(step + 1)
     if end == config.total_steps:
-        evaluate_now(end)
+        _evaluate(model, evaluate, end, run, clock)
     if checkpoint is not None:
-        save_checkpoint(checkpoint, model, optimizer, end, config, generator, log, extra,
-                        elapsed())
+        save(end)
     model.eval()
-    total = elapsed()
-    return TrainResult(model=model, log=log, curve=curve,
-                       wall_time=time.perf_counter() - began if total is None else total,
-                       wall_time_complete=total is not None)
+    wall_time = clock.elapsed()
+    return TrainResult(model=model, log=run.log, curve=run.curve,
+                       wall_time=clock.this_run() if wall_time is None else wall_time,
+                       wall_time_complete=wall_time is not None)
 
 
 def control_map_errors(model, data: TrajectorySet, n: int = 4096, seed: int = 0,
@@ -392,10 +462,9 @@ def control_map_errors(model, data: TrajectorySet, n: int = 4096, seed: int = 0,
     T, n_u = model.history, model.config.n_u
     c = rng.integers(data.y.shape[0], size=n)
     s = rng.integers(data.u.shape[1] - T, size=n)
-    y = torch.as_tensor(np.stack([data.y[ci, si:si + T + 1] for ci, si in zip(c, s, strict=True)]),
-                        dtype=torch.float32)
-    u = torch.as_tensor(np.stack([data.u[ci, si:si + T] for ci, si in zip(c, s, strict=True)]),
-                        dtype=torch.float32)
+    obs, ctl = window_index(s, T)  # the histories alone: (n, T+1), (n, T)
+    y = torch.as_tensor(data.y[c[:, None], obs], dtype=torch.float32)
+    u = torch.as_tensor(data.u[c[:, None], ctl], dtype=torch.float32)
     if n_u == 1:
         unit = np.tile(np.linspace(-1, 1, per_state), n)[:, None]  # (n * per_state, 1)
     else:

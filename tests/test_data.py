@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
+import torch
 
-from ekm_lite.data import TrajectorySet, atomic_write, make_windows, window_starts
+from ekm_lite.data import TrajectorySet, atomic_write, make_windows, window_index, window_starts
 
 
 def counting_set(chains=2, steps=30, n_y=3, n_u=2):
@@ -27,6 +28,38 @@ def test_windows_follow_the_convention():
     np.testing.assert_array_equal(w.head[0, :, 0], np.arange(s + T + 1, s + T + n + 1) + 0.5)
     # the second chain's windows come after the first chain's
     assert w.y_hist[3, 0, 0] == 1000 and w.y_hist[1, 0, 0] == 8  # starts 0, 8, 16 per chain
+
+
+def test_window_index_slices_numpy_and_torch_alike():
+    obs, ctl = window_index(np.array([0, 7]), history=2, horizon=3)
+    assert obs.tolist() == [list(range(0, 6)), list(range(7, 13))]  # y_s .. y_{s+T+n}
+    assert ctl.tolist() == [list(range(0, 5)), list(range(7, 12))]  # u_s .. u_{s+T+n-1}
+    t_obs, t_ctl = window_index(torch.tensor([0, 7]), history=2, horizon=3)
+    assert isinstance(t_obs, torch.Tensor) and t_obs.tolist() == obs.tolist()
+    assert t_ctl.tolist() == ctl.tolist()
+    obs, ctl = window_index(np.array([4]), history=3)  # the history alone
+    assert obs.tolist() == [[4, 5, 6, 7]] and ctl.tolist() == [[4, 5, 6]]
+    obs, ctl = window_index(np.array([4]), history=0, horizon=2)
+    assert obs.tolist() == [[4, 5, 6]] and ctl.tolist() == [[4, 5]]
+
+
+def test_training_windows_follow_the_convention():
+    from ekm_lite.train import WindowSampler
+
+    data = counting_set(chains=3, steps=30)
+    T, n = 2, 4
+    sampler = WindowSampler(data, history=T, max_rollout=6, device="cpu",
+                            generator=torch.Generator().manual_seed(0))
+    y_hist, u_hist, u_future, head, y_future = (a.numpy() for a in sampler.sample(64, n))
+    chain, s = np.divmod(y_hist[:, 0, 0], 1000)  # y holds 1000 * chain + its time index
+    assert set(chain) == {0, 1, 2} and 0 <= s.min() and s.max() <= 30 - T - 6
+    at = lambda k: s[:, None] + np.arange(k)  # noqa: E731
+    np.testing.assert_array_equal(y_hist[..., 0], 1000 * chain[:, None] + at(T + 1))
+    np.testing.assert_array_equal(u_hist[..., 0], at(T))
+    np.testing.assert_array_equal(u_future[..., 0], T + at(n))
+    np.testing.assert_array_equal(y_future[..., 0], 1000 * chain[:, None] + T + 1 + at(n))
+    # the head at T..T+n: the lifted state's own step, then every predicted one
+    np.testing.assert_array_equal(head[..., 0], 1000 * chain[:, None] + T + at(n + 1) + 0.5)
 
 
 def test_default_windows_share_no_observation():

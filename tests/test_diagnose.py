@@ -5,7 +5,6 @@ import torch
 from ekm_lite.baselines import OracleDoubleWell
 from ekm_lite.diagnose import diagnose_double_well, diagnosis_rows, lifted_head
 from ekm_lite.evaluate import heldout_windows
-from ekm_lite.models import make_model
 
 
 @pytest.fixture(scope="module")
@@ -29,10 +28,8 @@ def test_a_velocity_error_shows_in_the_lift_and_the_simulator_run_matches_the_or
     assert d.error_median[-1] > d.error_median[0]  # the velocity error grows
 
 
-def test_a_lifted_model_is_read_through_its_head(windows):
-    torch.manual_seed(0)
-    model = make_model("convex", "small", n_z=8, lift_width=16, lift_depth=1, icnn_width=8)
-    model.u_low.fill_(-5.0), model.u_high.fill_(5.0)  # the double well's control box
+def test_a_lifted_model_is_read_through_its_head(windows, tiny_model):
+    model = tiny_model("convex", u_box=5.0)  # the double well's control box
     names, head = lifted_head(model, windows.y_hist, windows.u_hist)
     T = model.history
     with torch.no_grad():

@@ -6,6 +6,7 @@ import torch
 
 from ekm_lite.data import cache_dir
 from ekm_lite.systems import DoubleWell
+from ekm_lite.systems.double_well import RestStarts, control_dataset
 
 
 def reference_step(x: float, v: float, c: float) -> tuple[float, float]:
@@ -119,7 +120,8 @@ def test_torch_bad_input():
         well.simulate_torch(torch.full((1, 2), float("nan")), torch.zeros(1, 4, 1))
 
 
-def test_dataset_is_seeded_cached_and_windowable():
+def test_dataset_is_seeded_cached_and_windowable(tmp_path, monkeypatch):
+    monkeypatch.setenv("EKM_LITE_CACHE", str(tmp_path))  # a cache of its own: it counts files
     well = DoubleWell()
     data = well.dataset(n_steps=2_000, n_chains=4, seed=3, progress=False)
     assert data.y.shape == (4, 501, 1) and data.u.shape == (4, 500, 1)
@@ -141,3 +143,75 @@ def test_dataset_is_seeded_cached_and_windowable():
 def test_dataset_rejects_bad_sizes():
     with pytest.raises(ValueError, match="multiple of n_chains"):
         DoubleWell().dataset(n_steps=1001, n_chains=4, cache=False)
+
+
+def test_rest_starts_begin_at_rest_anywhere_in_the_range_under_small_forces(tmp_path, monkeypatch):
+    monkeypatch.setenv("EKM_LITE_CACHE", str(tmp_path))
+    rest = RestStarts(u_max=0.5, x_range=1.2)
+    data = rest.dataset(n_steps=4_000, n_chains=200, seed=3)
+    assert data.y.shape == (200, 21, 1) and data.u.shape == (200, 20, 1)
+    assert data.head.shape == (200, 21, 2) and data.head_names == ("x", "v")
+    # no burn-in: every chain is recorded from rest, its start uniform over [-1.2, 1.2]
+    np.testing.assert_array_equal(data.head[:, 0, 1], 0.0)
+    x0 = data.head[:, 0, 0]
+    assert np.abs(x0).max() <= 1.2 and x0.min() < -1.1 and x0.max() > 1.1
+    assert 0.3 < np.mean(np.abs(x0) < 0.6) < 0.7  # not only near the wells at +-1
+    # forces uniform in [-0.5, 0.5], not the paper's [-5, 5]
+    assert np.abs(data.u).max() <= 0.5 and np.abs(data.u).max() > 0.49
+    assert 0.4 < np.mean(data.u > 0) < 0.6
+    # the recorded trajectory is the system's under those forces; y observes the position
+    np.testing.assert_array_equal(data.head, DoubleWell().simulate(data.head[:, 0], data.u))
+    np.testing.assert_array_equal(data.y, data.head[..., :1])
+    # seeded and cached under parameters of its own
+    (path,) = tmp_path.glob("double_well_rest-*.npz")
+    assert data.params["system"] == "double_well_rest" and data.params["u_max_rest"] == 0.5
+    np.testing.assert_array_equal(rest.dataset(4_000, 200, 3, cache=False).u, data.u)
+    assert not np.allclose(rest.dataset(4_000, 200, 4).u, data.u)
+    assert len(list(tmp_path.glob("double_well_rest-*.npz"))) == 2
+    with pytest.raises(ValueError, match="multiple of n_chains"):
+        rest.dataset(n_steps=1_001, n_chains=4, seed=0, cache=False)
+
+
+def test_rest_starts_simulate_the_well_they_are_given():
+    slow = DoubleWell(decay=0.5)
+    data = RestStarts(well=slow).dataset(n_steps=200, n_chains=10, seed=0, cache=False)
+    np.testing.assert_array_equal(data.head, slow.simulate(data.head[:, 0], data.u))
+    assert not np.allclose(data.head, DoubleWell().simulate(data.head[:, 0], data.u))
+
+
+def test_control_dataset_is_the_papers_chains_cut_up_then_rest_starts():
+    data = control_dataset(n_steps=4_000, seed=2, rest_share=0.5, rest_chain=20, cache=False)
+    # 2,000 paper steps (50 chains of 40, cut in two) and 2,000 from rest (100 chains of 20)
+    assert data.u.shape == (200, 20, 1) and data.y.shape == (200, 21, 1)
+    assert data.head.shape == (200, 21, 2) and data.n_steps == 4_000
+    assert data.head_names == ("x", "v") and data.params["system"] == "double_well_control"
+    paper = DoubleWell().dataset(n_steps=2_000, n_chains=50, seed=2, cache=False,
+                                 progress=False)
+    for i in range(2):  # the pieces come piece by piece: the first 20 steps of every chain, ...
+        for c in range(50):
+            k, s = i * 50 + c, slice(i * 20, i * 20 + 21)  # a piece's last y is the next's first
+            np.testing.assert_array_equal(data.y[k], paper.y[c, s])
+            np.testing.assert_array_equal(data.u[k], paper.u[c, i * 20:i * 20 + 20])
+            np.testing.assert_array_equal(data.head[k], paper.head[c, s])
+    rest = RestStarts().dataset(n_steps=2_000, n_chains=100, seed=1_002, cache=False)
+    np.testing.assert_array_equal(data.u[100:], rest.u)
+    np.testing.assert_array_equal(data.head[100:], rest.head)
+    np.testing.assert_array_equal(data.y[100:], rest.y)
+    assert data.params["parts"] == [paper.params, rest.params]
+
+
+@pytest.mark.parametrize("share, n_rest_chains", [(0.0, 0), (0.25, 50), (1.0, 200)])
+def test_control_dataset_rest_share_sets_how_many_chains_start_from_rest(share, n_rest_chains):
+    data = control_dataset(n_steps=4_000, seed=2, rest_share=share, rest_chain=20, cache=False)
+    assert data.u.shape == (200, 20, 1)
+    at_rest = data.head[:, 0, 1] == 0  # the paper's chains move after their burn-in
+    assert at_rest.sum() == n_rest_chains and at_rest[200 - n_rest_chains:].all()
+    assert (np.abs(data.u[at_rest]) <= 1).all()
+    assert np.abs(data.u[~at_rest]).max(initial=0) <= 5
+    if n_rest_chains < 200:
+        assert np.abs(data.u[~at_rest]).max() > 1
+
+
+def test_control_dataset_refuses_a_split_that_does_not_fit_the_chains():
+    with pytest.raises(ValueError, match="multiple of rest_chain"):
+        control_dataset(n_steps=4_010, rest_share=0.5, rest_chain=20, cache=False)

@@ -2,7 +2,15 @@ import numpy as np
 import pytest
 
 from ekm_lite.baselines import OracleDoubleWell
-from ekm_lite.evaluate import heldout_windows, horizon_table, horizons, predict_windows
+from ekm_lite.evaluate import (
+    EVAL_SEED,
+    heldout_windows,
+    horizon_table,
+    horizons,
+    predict_windows,
+)
+from ekm_lite.systems import DoubleWell
+from ekm_lite.systems.double_well import control_dataset
 
 
 @pytest.fixture(scope="module")
@@ -11,7 +19,31 @@ def windows():
 
 
 def test_heldout_windows_are_disjoint_from_training(windows):
-    assert windows.y_hist.shape == (40, 5, 1) and windows.head.shape == (40, 50, 2)
+    T, n = 4, 50
+    assert windows.y_hist.shape == (40, T + 1, 1) and windows.head.shape == (40, n, 2)
+    # every window is a piece of the held-out chains (seed EVAL_SEED), found by its first
+    # control (random floats: a value marks one sample), and no two share an observation
+    held = DoubleWell().dataset(n_steps=2 * 20 * (T + n + 1), n_chains=2, seed=EVAL_SEED,
+                                progress=False)
+    spans = {0: [], 1: []}
+    for w in range(len(windows)):
+        ((c, s),) = np.argwhere(held.u[..., 0] == windows.u_hist[w, 0, 0])
+        np.testing.assert_array_equal(windows.y_hist[w], held.y[c, s:s + T + 1])
+        np.testing.assert_array_equal(windows.u_hist[w], held.u[c, s:s + T])
+        np.testing.assert_array_equal(windows.u_future[w], held.u[c, s + T:s + T + n])
+        np.testing.assert_array_equal(windows.head[w], held.head[c, s + T + 1:s + T + n + 1])
+        spans[int(c)].append(set(range(s, s + T + n + 1)))  # the observations y_s..y_{s+T+n}
+    for chain in spans.values():
+        assert len(chain) == 20
+        assert all(not (a & b) for i, a in enumerate(chain) for b in chain[i + 1:])
+    # and no sample of them is in the training data of the command line (`ekm-lite train
+    # double-well`: seed 0) or of the control models (`double-well-control`)
+    u_held = set(windows.u_hist.ravel()) | set(windows.u_future.ravel())
+    y_held = set(windows.y_hist.ravel())
+    for data in (DoubleWell().dataset(seed=0, progress=False), control_dataset(seed=0)):
+        shared_u, shared_y = u_held & set(data.u.ravel()), y_held & set(data.y.ravel())
+        assert not shared_u and not shared_y, (
+            f"{len(shared_u)} controls, {len(shared_y)} observations shared with {data.params}")
     with pytest.raises(ValueError, match="training data"):
         heldout_windows(n_windows=20, seed=0)
     with pytest.raises(ValueError, match="multiple of 20"):

@@ -12,19 +12,9 @@ from ekm_lite.models import (
 KINDS = ["koopman", "convex", "extended"]
 
 
-def tiny(kind, **kw):
-    torch.manual_seed(0)
-    model = make_model(kind, "small", n_z=8, lift_width=16, lift_depth=2, **(
-        {} if kind == "koopman" else {"icnn_width": 8}), **(
-        {"map_width": 8} if kind == "extended" else {}), **kw)
-    model.set_normalization(np.random.default_rng(0).normal(size=(100, model.config.n_y)),
-                            -5.0, 5.0, np.random.default_rng(1).normal(size=(100, 2)))
-    return model.eval()
-
-
 @pytest.mark.parametrize("kind", KINDS)
-def test_shapes_and_predict_is_rollout_of_lift(kind):
-    model = tiny(kind)
+def test_shapes_and_predict_is_rollout_of_lift(tiny_model, kind):
+    model = tiny_model(kind, u_box=5.0)
     assert model.history == 2 and model.outputs == ("x",)
     y, u, uf = torch.randn(3, 3, 1), torch.rand(3, 2, 1) * 10 - 5, torch.rand(3, 7, 1) * 10 - 5
     z = model.lift(y, u)
@@ -39,8 +29,8 @@ def test_shapes_and_predict_is_rollout_of_lift(kind):
 
 
 @pytest.mark.parametrize("kind", KINDS)
-def test_predict_rejects_bad_input(kind):
-    model = tiny(kind)
+def test_predict_rejects_bad_input(tiny_model, kind):
+    model = tiny_model(kind, u_box=5.0)
     y, u, uf = np.zeros((2, 3, 1)), np.zeros((2, 2, 1)), np.zeros((2, 5, 1))
     with pytest.raises(ValueError, match="history \\+ 1 = 3"):
         model.predict(np.zeros((2, 4, 1)), u, uf)
@@ -54,8 +44,8 @@ def test_predict_rejects_bad_input(kind):
 
 
 @pytest.mark.parametrize("kind", ["convex", "extended"])
-def test_lifted_dynamics_are_convex_in_state_and_control(kind):
-    model = tiny(kind).double()
+def test_lifted_dynamics_are_convex_in_state_and_control(tiny_model, kind):
+    model = tiny_model(kind).double()
     with torch.no_grad():  # move away from the near-identity start
         for p in model.dynamics.parameters():
             p.add_(0.5 * torch.randn_like(p))
@@ -68,12 +58,60 @@ def test_lifted_dynamics_are_convex_in_state_and_control(kind):
     assert (mid <= chord + 1e-9).all()
 
 
-def test_extended_exposes_its_control_map():
-    model = tiny("extended")
-    z, u = torch.randn(4, 8), torch.rand(4, 1) * 2 - 1
-    v = model.control_map.encode(z, u)
-    assert torch.allclose(model.control_map.decode(z, v), u, atol=1e-6)
+def _perturb(module: torch.nn.Module, scale: float = 0.1) -> None:
+    """Move every weight of ``module`` away from its initialization (the map starts as the
+    identity, which cannot tell encode from decode, or the map from no map)."""
+    with torch.no_grad():
+        for p in module.parameters():
+            p.add_(scale * torch.randn_like(p))
+
+
+def test_extended_exposes_its_control_map(tiny_model):
+    model = tiny_model("extended", u_box=5.0)
+    h = model.control_map
+    z, u = torch.randn(256, 8), torch.rand(256, 1) * 10 - 5  # u physical, in the box
+    uf = torch.rand(256, 6, 1) * 10 - 5
+    un = model.normalize_u(u)
+    with torch.no_grad():
+        assert torch.equal(h.encode(z, un), un)  # untrained: exactly the identity
+        _perturb(h)
+        v = h.encode(z, un)
+        assert float((v - un).abs().max()) > 0.1  # no longer the identity
+        # the model's step is the dynamics of the encoded control, not of the control
+        torch.testing.assert_close(model.step(z, u), model.dynamics(z, v), rtol=0, atol=0)
+        assert float((model.dynamics(z, un) - model.step(z, u)).abs().max()) > 1e-3
+        before = model.rollout(z, uf)
+        _perturb(h.decoder)  # the decoder is for optimizers: the rollout never calls it
+        torch.testing.assert_close(model.rollout(z, uf), before, rtol=0, atol=0)
+        _perturb(h.encoder)  # the encoder is in every step
+        assert float((model.rollout(z, uf) - before).abs().max()) > 1e-3
+        roundtrip = lambda: float((h.decode(z, h.encode(z, un)) - un).abs().max())  # noqa: E731
+        assert roundtrip() > 0.1  # a perturbed autoencoder is not inverse ...
+    optimizer = torch.optim.Adam(h.parameters(), lr=1e-2)
+    generator = torch.Generator().manual_seed(0)
+    for _ in range(200):  # ... until its own cyclic and bound terms train it to be
+        loss = sum(h.losses(z, generator).values())
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    with torch.no_grad():
+        assert roundtrip() < 0.03
+        assert float((h.encode(z, un) - un).abs().max()) > 0.02  # and it still bends u
     assert model.v_bounds == (-1.0, 1.0)
+
+
+def test_a_bounded_map_is_inverse_and_in_the_v_box_for_any_weights(tiny_model):
+    model = tiny_model("extended", control_map="bounded")
+    h = model.control_map
+    _perturb(h)
+    z, u = torch.randn(256, 8), torch.rand(256, 1) * 2 - 1
+    with torch.no_grad():
+        v = h.encode(z, u)
+        assert float((v - u).abs().max()) > 0.1
+        low, high = model.v_bounds
+        assert bool(((v >= low) & (v <= high)).all())
+        torch.testing.assert_close(h.decode(z, v), u, atol=1e-5, rtol=0)
+        torch.testing.assert_close(model.step_normalized(z, u), model.dynamics(z, v))
 
 
 def test_configs_and_names():
@@ -91,17 +129,13 @@ def test_configs_and_names():
         make_model("convex", KoopmanConfig.small())
 
 
-@pytest.mark.parametrize("kind", ["koopman", "convex", "extended"])
-def test_an_observed_head_is_the_last_observation_exactly(kind):
-    torch.manual_seed(0)
-    sizes = {"koopman": {}, "convex": {"icnn_width": 8},
-             "extended": {"icnn_width": 8, "map_width": 8}}[kind]
-    model = make_model(kind, "small", n_z=6, lift_width=8, lift_depth=1, observed_head=1,
-                       **sizes)
+@pytest.mark.parametrize("kind", KINDS)
+def test_an_observed_head_is_the_last_observation_exactly(tiny_model, kind):
+    model = tiny_model(kind, observed_head=1)
     model.head_mean.fill_(0.3), model.head_scale.fill_(2.0)
     y, u = torch.randn(5, 3, 1), torch.rand(5, 2, 1) * 2 - 1
     z = model.lift(y, u)
-    assert z.shape == (5, 6)
+    assert z.shape == (5, 8)
     torch.testing.assert_close(model.head(z)[:, 0], y[:, -1, 0])
     with pytest.raises(ValueError, match="observed_head"):
         make_model(kind, "small", observed_head=2)  # the double well observes one quantity

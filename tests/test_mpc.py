@@ -7,14 +7,13 @@ import torch
 pytest.importorskip("casadi")
 pytest.importorskip("cvxpy")
 
-from ekm_lite.models import make_model  # noqa: E402
 from ekm_lite.mpc import TASKS, Controller, Task, make_controller, run_closed_loop  # noqa: E402
-from ekm_lite.mpc.convex import ConvexMPC  # noqa: E402
-from ekm_lite.mpc.derivatives import AffineNet  # noqa: E402
-from ekm_lite.mpc.export import icnn_casadi, icnn_cvxpy, icnn_weights  # noqa: E402
+from ekm_lite.mpc._derivatives import AffineNet  # noqa: E402
+from ekm_lite.mpc.base import lift  # noqa: E402
+from ekm_lite.mpc.convex import ConvexMPC, ExtendedMPC  # noqa: E402
+from ekm_lite.mpc.cost import TrackingCost  # noqa: E402
 from ekm_lite.mpc.linear import LinearMPC  # noqa: E402
 from ekm_lite.mpc.tasks import stage_costs  # noqa: E402
-from ekm_lite.nets import ICNN  # noqa: E402
 from ekm_lite.systems import DoubleWell  # noqa: E402
 
 
@@ -86,7 +85,8 @@ def test_linear_qp_matches_riccati_when_no_constraint_is_active():
     # the QP charges z_1..z_N with the stage weights, so the cost-to-go P at z_N needs only the
     # terminal matrix P - Q on top: then the first move is the LQR gain's at any horizon
     for horizon in (1, 2, 8):
-        mpc = LinearMPC(A, B, np.zeros(n), np.eye(n), np.zeros(n), weights, np.zeros(n), r,
+        cost = TrackingCost(target=(0.0, 0.0), q_x=weights[:2], q_v=weights[2:], r_u=r)
+        mpc = LinearMPC(A, B, np.zeros(n), np.eye(n), np.zeros(n), cost,
                         u_max=100.0, horizon=horizon, terminal=P - np.diag(weights))
         for _ in range(3):
             z0 = rng.normal(size=n)
@@ -96,57 +96,42 @@ def test_linear_qp_matches_riccati_when_no_constraint_is_active():
 
 
 def test_linear_qp_respects_the_bound():
-    mpc = LinearMPC(np.eye(1), np.ones((1, 1)), np.zeros(1), np.eye(1), np.zeros(1),
-                    np.ones(1), np.array([10.0]), 0.01, u_max=0.5, horizon=6)
+    cost = TrackingCost(target=10.0, velocity="difference", q_v=0.0)
+    mpc = LinearMPC(np.eye(1), np.ones((1, 1)), np.zeros(1), np.eye(1), np.zeros(1), cost,
+                    u_max=0.5, horizon=6)
     U = mpc.solve(np.zeros(1))
     np.testing.assert_allclose(U[:, 0], 0.5, atol=1e-6)
     np.testing.assert_allclose(mpc.outputs(np.zeros(1), U)[:, 0], 0.5 * np.arange(1, 7),
                                atol=1e-5)
 
 
-@pytest.mark.parametrize("activation", ["softplus", "relu"])
-def test_icnn_exports_match_torch(activation):
-    cp = pytest.importorskip("cvxpy")
-    ca = pytest.importorskip("casadi")
-    torch.manual_seed(0)
-    net = ICNN(5, 3, width=8, depth=3, activation=activation).double()
-    weights = icnn_weights(net)
-    x = torch.randn(6, 5, dtype=torch.float64)
-    expected = net(x).detach().numpy()
-    np.testing.assert_allclose(AffineNet.from_icnn(net)(x.numpy()), expected, atol=1e-12)
-    var = cp.Variable(5)
-    expr = icnn_cvxpy(weights, var)
-    assert expr.is_convex()
-    sym = ca.SX.sym("x", 5)
-    f = ca.Function("f", [sym], [icnn_casadi(weights, sym)])
-    for row, want in zip(x.numpy(), expected, strict=True):
-        var.value = row
-        np.testing.assert_allclose(expr.value, want, atol=1e-9)
-        np.testing.assert_allclose(np.asarray(f(row)).ravel(), want, atol=1e-12)
+@pytest.fixture
+def small(tiny_model):
+    """``small(kind)``: a stable untrained double-well model of ``kind`` (the shared tiny
+    model at the sizes an MPC test needs, with the double well's control box [-5, 5])."""
 
+    def build(kind):
+        extra = {"map_width": 16, "bound_decoder": False} if kind == "extended" else {}
+        model = tiny_model(kind, n_y=1, n_u=1, head=("x", "v"), icnn_width=16, lift_width=32,
+                           lift_depth=4, u_box=5.0, **extra)
+        with torch.no_grad():
+            model.dynamics.icnn.W_out.weight.mul_(0.9)  # a stable untrained model
+            if kind == "extended":
+                for p in model.control_map.parameters():
+                    p.add_(0.05 * torch.randn_like(p))
+        return model
 
-def _small(kind):
-    torch.manual_seed(0)
-    extra = {"map_width": 16, "bound_decoder": False} if kind == "extended" else {}
-    model = make_model(kind, "small", n_y=1, n_u=1, head=("x", "v"), n_z=8, icnn_width=16,
-                       lift_width=32, **extra)
-    model.u_low.fill_(-5.0)
-    model.u_high.fill_(5.0)
-    with torch.no_grad():
-        model.dynamics.icnn.W_out.weight.mul_(0.9)  # a stable untrained model
-        if kind == "extended":
-            for p in model.control_map.parameters():
-                p.add_(0.05 * torch.randn_like(p))
-    return model.eval()
+    return build
 
 
 @pytest.mark.parametrize("kind, velocity", [("convex", "head"), ("extended", "head"),
                                             ("extended", "difference")])
-def test_numpy_program_gives_the_plans_of_casadi_derivatives(kind, velocity):
-    model, plans = _small(kind), []
+def test_numpy_program_gives_the_plans_of_casadi_derivatives(kind, velocity, small):
+    model, plans = small(kind), []
     for derivatives in ("numpy", "casadi"):
-        ctrl = ConvexMPC(model, 1.0, 1.0, horizon=12, derivatives=derivatives,
-                         velocity=velocity, ipopt={"ipopt.tol": 1e-10})
+        ctrl = make_controller(kind, 1.0, 1.0, model=model, horizon=12,
+                               derivatives=derivatives, velocity=velocity,
+                               ipopt={"ipopt.tol": 1e-10})
         ctrl(np.full((3, 1), -0.5), np.zeros((2, 1)))
         assert ctrl.status == "solved"
         plans.append(ctrl.plan)
@@ -154,8 +139,8 @@ def test_numpy_program_gives_the_plans_of_casadi_derivatives(kind, velocity):
 
 
 @pytest.mark.parametrize("kind, velocity", [("convex", "difference"), ("extended", "head")])
-def test_numpy_program_derivatives_match_finite_differences(kind, velocity):
-    ctrl = ConvexMPC(_small(kind), 1.0, 1.0, horizon=4, velocity=velocity)
+def test_numpy_program_derivatives_match_finite_differences(kind, velocity, small):
+    ctrl = make_controller(kind, 1.0, 1.0, model=small(kind), horizon=4, velocity=velocity)
     program = ctrl._program
     rng = np.random.default_rng(0)
     w, z0 = 0.3 * rng.normal(size=program.n_w), 0.3 * rng.normal(size=program.n_z)
@@ -186,8 +171,8 @@ def test_numpy_program_derivatives_match_finite_differences(kind, velocity):
 
 
 @pytest.mark.parametrize("kind", ["convex", "extended"])
-def test_convex_plan_replays_through_the_model(kind):
-    model = _small(kind)
+def test_convex_plan_replays_through_the_model(kind, small):
+    model = small(kind)
     ctrl = make_controller(kind, target=1.0, c_max=1.0, model=model, horizon=12)
     u = ctrl(np.full((3, 1), -0.5), np.zeros((2, 1)))
     plan = ctrl.plan
@@ -200,10 +185,10 @@ def test_convex_plan_replays_through_the_model(kind):
     np.testing.assert_allclose(x, plan["positions"], atol=tol)
 
 
-def test_ccp_final_iterate_is_feasible_and_its_cost_is_honest():
+def test_ccp_final_iterate_is_feasible_and_its_cost_is_honest(small):
     from ekm_lite.mpc.ccp import ConvexPrograms
 
-    model = _small("convex")
+    model = small("convex")
     programs = ConvexPrograms(model, target=1.0, c_max=1.0, horizon=5)
     z0 = np.linspace(-0.5, 0.5, model.config.n_z)
     plan = programs.ccp(z0)
@@ -221,11 +206,10 @@ def test_ccp_final_iterate_is_feasible_and_its_cost_is_honest():
     assert relaxed.program_cost <= plan.cost + 1e-6 and relaxed.slack.min() > -1e-6
 
 
-def test_relaxation_is_tight_for_a_monotone_cost_and_monotone_dynamics():
+def test_relaxation_is_tight_for_a_monotone_cost_and_monotone_dynamics(small):
     from ekm_lite.mpc.ccp import ConvexPrograms, monotone_copy
-    from ekm_lite.mpc.derivatives import AffineNet
 
-    model = monotone_copy(_small("convex"))
+    model = monotone_copy(small("convex"))
     g = AffineNet.from_icnn(model.dynamics.icnn)
     rng = np.random.default_rng(0)
     x = rng.normal(size=(50, 9))
@@ -238,19 +222,17 @@ def test_relaxation_is_tight_for_a_monotone_cost_and_monotone_dynamics():
 
 
 @pytest.mark.parametrize("velocity", ["head", "difference"])
-def test_koopman_controller_answers_within_the_bound(velocity):
+def test_koopman_controller_answers_within_the_bound(velocity, small):
     ctrl = make_controller("koopman", target=1.0, c_max=1.0, velocity=velocity)
     u = ctrl(np.full((3, 1), -1.0), np.zeros((2, 1)))
     assert ctrl.status == "solved" and abs(u) <= 1.0
     assert ctrl.plan["forces"].shape == (ctrl.horizon,)
     with pytest.raises(ValueError, match="needs a 'koopman' model"):
-        make_controller("koopman", model=_small("convex"))
+        make_controller("koopman", model=small("convex"))
 
 
 @pytest.mark.parametrize("velocity", ["head", "difference"])
 def test_direct_qp_solvers_agree_with_the_cvxpy_program(velocity):
-    from ekm_lite.mpc.linear import lift
-
     ctrls = {(solver, direct): make_controller("koopman", target=1.0, c_max=1.0, horizon=30,
                                                velocity=velocity, solver=solver, direct=direct)
              for solver, direct in [("CLARABEL", False), ("OSQP", True), ("CLARABEL", True)]}
@@ -287,9 +269,54 @@ def _step_outputs(ctrl, z0, U):
     return np.array(x)
 
 
-def test_a_bound_outside_the_training_box_is_refused():
+def test_a_bound_outside_the_training_box_is_refused(small):
     from ekm_lite.mpc.ccp import ConvexPrograms
 
     for build in (lambda m: ConvexPrograms(m, 1.0, 6.0), lambda m: ConvexMPC(m, 1.0, 6.0)):
         with pytest.raises(ValueError, match="leaves the model's training box"):
-            build(_small("convex"))
+            build(small("convex"))
+
+
+def test_make_controller_picks_from_the_registry(small):
+    ctrl = make_controller("extended", model=small("extended"), horizon=4)
+    assert type(ctrl) is ExtendedMPC and ctrl.kind == "extended"
+    ctrl = make_controller("convex", model=small("convex"), horizon=4)
+    assert type(ctrl) is ConvexMPC and ctrl.kind == "convex"
+    with pytest.raises(ValueError, match="needs a model of kind 'convex'"):
+        ConvexMPC(small("extended"))
+    with pytest.raises(ValueError, match="has no solver 'ccp'"):
+        make_controller("extended", model=small("extended"), solver="ccp")
+
+
+@pytest.mark.parametrize("kind, velocity", [("convex", "head"), ("extended", "difference")])
+def test_every_program_charges_the_one_tracking_cost(kind, velocity, small):
+    # the IPOPT program's cost of a plan, the CasADi reference's and the closed-loop stage
+    # costs of the same outputs and forces are one number
+    model = small(kind)
+    ctrl = make_controller(kind, 1.0, 1.0, model=model, horizon=6, velocity=velocity)
+    ctrl(np.full((3, 1), -0.5), np.zeros((2, 1)))
+    plan, program = ctrl.plan, ctrl._program
+    w = np.r_[plan["lifted"].ravel(), plan["v"].ravel()]
+    z0 = plan["lifted0"]
+    Y = plan["lifted"] @ ctrl.C.T + ctrl.d
+    x_now = ctrl.C[0] @ z0 + ctrl.d[0]
+    want = ctrl.cost.stage(Y, plan["forces"], x_now=x_now).sum()
+    assert program.cost(w, z0) == pytest.approx(want, rel=1e-10)
+    import casadi as ca
+
+    from ekm_lite.mpc.convex import _casadi_program
+
+    nlp = _casadi_program(model, ctrl.cost, 6, ctrl.C, ctrl.d, ctrl.scale, None)
+    f = ca.Function("f", [nlp["x"], nlp["p"]], [nlp["f"]])
+    assert float(f(w, z0)) == pytest.approx(want, rel=1e-10)
+
+
+def test_tracking_cost_difference_velocity_reads_the_position_now():
+    cost = TrackingCost(target=1.0, velocity="difference", dt=0.5)
+    Y = np.array([[0.5], [1.0]])  # x_1, x_2 with x_0 = 0
+    # (0.5 - 1)^2 + 0 + 0.1 (0.5 / 0.5)^2 + 0.1 (0.5 / 0.5)^2 + 0.01 (1 + 4)
+    assert cost.stage(Y, [1.0, 2.0], x_now=0.0).sum() == pytest.approx(0.25 + 0.2 + 0.05)
+    with pytest.raises(ValueError, match="needs the position now"):
+        cost.residuals(Y)
+    with pytest.raises(ValueError, match="velocity must be one of"):
+        TrackingCost(velocity="finite")

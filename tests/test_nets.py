@@ -119,15 +119,13 @@ def test_bounded_map_is_increasing_in_each_control_and_differentiable():
     assert torch.autograd.gradcheck(lambda a, b: h.decode(a, h.encode(a, b)), (zz, u))
 
 
-def test_control_map_errors_cover_the_whole_box_and_read_a_bounded_map_as_exact():
+def test_control_map_errors_cover_the_whole_box_and_read_a_bounded_map_as_exact(tiny_model):
     from ekm_lite.models import make_model
     from ekm_lite.systems import DoubleWell
     from ekm_lite.train import control_map_errors
 
     data = DoubleWell().dataset(n_steps=2_000, n_chains=2, seed=3, progress=False, cache=False)
-    torch.manual_seed(0)
-    model = make_model("extended", "small", n_z=6, lift_width=8, lift_depth=1, icnn_width=8,
-                       map_width=8, control_map="bounded")
+    model = tiny_model("extended", control_map="bounded")
     model.set_normalization(data.y, -5.0, 5.0, data.head)
     errors = control_map_errors(model, data, n=64)
     assert errors["roundtrip_u_max_pct"] < 0.05 and errors["out_of_bounds_max_pct"] == 0

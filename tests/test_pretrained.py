@@ -6,7 +6,6 @@ import torch
 
 from ekm_lite.data import TrajectorySet, make_windows
 from ekm_lite.evaluate import WINDOWS_PER_CHAIN, heldout_windows, horizons
-from ekm_lite.models import make_model
 from ekm_lite.pretrained import (
     PRETRAINED_DIR,
     as_stored,
@@ -33,6 +32,8 @@ def card_windows(system: str, info: dict):
                                   max_history=w["max_history"], seed=w["data_seed"])
         return windows.subset(SUBSET), SUBSET
     # the quadruped: only the first held-out chain is simulated again (its 20 windows)
+    pytest.importorskip("pybullet", reason="the quadruped's card windows are simulated with "
+                        "pybullet: pip install 'ekm_lite[sim]'")
     from ekm_lite.systems import Quadruped
 
     n_chains = w["n_windows"] // WINDOWS_PER_CHAIN
@@ -84,10 +85,8 @@ def test_horizons_match_the_card(system, kind):
         np.testing.assert_array_equal(horizons(model, subset, eps), expected)
 
 
-def test_as_stored_is_what_loading_the_export_gives(tmp_path):
-    torch.manual_seed(0)
-    model = make_model("extended", "small", n_z=8, lift_width=16, lift_depth=2, icnn_width=8,
-                       map_width=8)
+def test_as_stored_is_what_loading_the_export_gives(tmp_path, tiny_model):
+    model = tiny_model("extended")
     export(model, tmp_path / "m.pt", {"system": "test"})
     info = {"kind": model.kind, "model_config": model.config.to_dict()}
     loaded = load_file(tmp_path / "m.pt", info)

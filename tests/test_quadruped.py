@@ -40,7 +40,7 @@ def test_urdf_edit_fails_loudly_on_an_unexpected_file():
 
 def test_loaded_body_has_the_files_inertia():
     sim = Quadruped()
-    client, robot, masses = sim._connect()
+    client, robot, masses = sim.connect()
     try:
         mass, _, inertia = client.getDynamicsInfo(robot, -1)[:3]
     finally:

@@ -1,21 +1,14 @@
+import numpy as np
 import pytest
 import torch
 
-from ekm_lite.models import make_model
 from ekm_lite.systems import DoubleWell
 from ekm_lite.train import TrainConfig, build_from_checkpoint, train
-
-SIZES = dict(n_z=8, lift_width=16, lift_depth=2)
 
 
 @pytest.fixture(scope="module")
 def data():
     return DoubleWell().dataset(n_steps=8_000, n_chains=4, seed=11, progress=False, cache=False)
-
-
-def fresh(kind, **kw):
-    torch.manual_seed(0)
-    return make_model(kind, "small", **SIZES, **kw)
 
 
 def quick(**kw):
@@ -31,9 +24,8 @@ def test_curriculum_and_schedule():
 
 
 @pytest.mark.parametrize("kind", ["koopman", "extended"])
-def test_training_lowers_the_loss_and_is_repeatable(data, kind):
-    extra = {"icnn_width": 8, "map_width": 8} if kind == "extended" else {}
-    runs = [train(fresh(kind, **extra), data,
+def test_training_lowers_the_loss_and_is_repeatable(data, kind, tiny_model):
+    runs = [train(tiny_model(kind), data,
                   quick(steps=60, lr=3e-3), progress=False) for _ in range(2)]
     first, last = runs[0].log[0]["head"], runs[0].log[-1]["head"]
     assert last < first
@@ -42,15 +34,15 @@ def test_training_lowers_the_loss_and_is_repeatable(data, kind):
         assert {"cycle_u", "cycle_v", "bounds"} <= set(runs[0].log[-1])
 
 
-def test_checkpoint_resume_gives_the_same_model(data, tmp_path):
-    whole = train(fresh("convex", icnn_width=8), data, quick(),
+def test_checkpoint_resume_gives_the_same_model(data, tmp_path, tiny_model):
+    whole = train(tiny_model("convex"), data, quick(),
                   progress=False).model
     ckpt = tmp_path / "run.ckpt"
-    train(fresh("convex", icnn_width=8), data, quick(), checkpoint=ckpt, progress=False,
+    train(tiny_model("convex"), data, quick(), checkpoint=ckpt, progress=False,
           stop_at=20)  # interrupted after 20 of 30 steps
     state = torch.load(ckpt, weights_only=False)
     assert state["step"] == 20 and not list(tmp_path.glob("*.tmp"))
-    resumed = train(fresh("convex", icnn_width=8), data, quick(),
+    resumed = train(tiny_model("convex"), data, quick(),
                     checkpoint=ckpt, progress=False).model
     for a, b in zip(whole.state_dict().values(), resumed.state_dict().values(), strict=True):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
@@ -58,27 +50,54 @@ def test_checkpoint_resume_gives_the_same_model(data, tmp_path):
     torch.testing.assert_close(rebuilt.state_dict(), resumed.state_dict())
 
 
-def test_resume_refuses_another_model(data, tmp_path):
+def test_resume_refuses_another_model(data, tmp_path, tiny_model):
     ckpt = tmp_path / "run.ckpt"
-    train(fresh("koopman"), data, quick(steps=10), checkpoint=ckpt,
+    train(tiny_model("koopman"), data, quick(steps=10), checkpoint=ckpt,
           progress=False)
     with pytest.raises(ValueError, match="holds another model"):
-        train(fresh("convex", icnn_width=8), data, quick(),
+        train(tiny_model("convex"), data, quick(),
               checkpoint=ckpt, progress=False)
 
 
-def test_polish_steps_follow_the_schedule(data):
-    cfg = quick(steps=20, polish_steps=10, polish_weight=50.0)
-    assert cfg.total_steps == 30
-    assert cfg.learning_rate(25) == pytest.approx(cfg.lr * cfg.lr_final)
-    result = train(fresh("extended", icnn_width=8, map_width=8), data, cfg, progress=False)
-    assert result.log[-1]["step"] == 30 and result.log[-1]["rollout"] == cfg.rollout_end
+def test_polish_steps_follow_the_schedule(data, tiny_model, monkeypatch):
+    cfg = quick(steps=4, polish_steps=3, polish_weight=50.0, cycle_weight=2.0, bounds_weight=3.0,
+                consistency_weight=0.5, consistency_steps=2, log_every=1)
+    assert cfg.total_steps == 7
+    model = tiny_model("extended")
+    with torch.no_grad():  # off the identity, so the control map's terms are not all zero
+        for p in model.control_map.parameters():
+            p.add_(0.1 * torch.randn_like(p))
+    optimized = []  # what train() backpropagates, step by step
+    backward = torch.Tensor.backward
+
+    def spy(self, *args, **kwargs):
+        optimized.append(self.item())
+        return backward(self, *args, **kwargs)
+
+    monkeypatch.setattr(torch.Tensor, "backward", spy)
+    result = train(model, data, cfg, progress=False)
+    monkeypatch.undo()
+    assert [e["step"] for e in result.log] == list(range(1, 8)) and len(optimized) == 7
+    for entry, total in zip(result.log, optimized, strict=True):
+        polishing = entry["step"] > cfg.steps
+        w_map, w_bounds = (50.0, 50.0) if polishing else (2.0, 3.0)
+        # each term large enough that a wrong weight shows (rel 1e-5 of a total near 1)
+        assert min(entry[k] for k in ("cycle_u", "cycle_v", "bounds", "consistency")) > 1e-5
+        expected = (entry["head"] + w_map * (entry["cycle_u"] + entry["cycle_v"])
+                    + w_bounds * entry["bounds"] + 0.5 * entry["consistency"])
+        assert total == pytest.approx(expected, rel=1e-5), entry
+        if polishing:  # the final learning rate and the longest rollout
+            assert entry["rollout"] == cfg.rollout_end
+            assert entry["lr"] == pytest.approx(cfg.lr * cfg.lr_final)
+        else:
+            assert entry["lr"] > cfg.lr * cfg.lr_final
 
 
-def test_latent_consistency_compares_each_rollout_step_with_the_lift_of_its_window(data):
+def test_latent_consistency_compares_each_rollout_step_with_the_lift_of_its_window(
+        data, tiny_model):
     from ekm_lite.train import WindowSampler, latent_consistency
 
-    model = fresh("convex", icnn_width=8, history=3)
+    model = tiny_model("convex", history=3)
     sampler = WindowSampler(data, 3, 6, "cpu", torch.Generator().manual_seed(0))
     y_hist, u_hist, u_future, _, y_future = sampler.sample(4, 5)
     z0 = model.lift(y_hist, u_hist)
@@ -96,7 +115,8 @@ def test_latent_consistency_compares_each_rollout_step_with_the_lift_of_its_wind
     assert zero.item() < 1e-12
 
 
-def test_consistency_weight_reaches_the_objective_and_the_curve_is_recorded(data, tmp_path):
+def test_consistency_weight_reaches_the_objective_and_the_curve_is_recorded(
+        data, tmp_path, tiny_model):
     from ekm_lite.train import weighted_total
 
     cfg = quick(consistency_weight=2.0, consistency_steps=2, eval_every=10)
@@ -106,7 +126,7 @@ def test_consistency_weight_reaches_the_objective_and_the_curve_is_recorded(data
         calls.append(model.training)
         return {"score": 1.0}
 
-    result = train(fresh("koopman"), data, cfg, progress=False, evaluate=evaluate,
+    result = train(tiny_model("koopman"), data, cfg, progress=False, evaluate=evaluate,
                    checkpoint=tmp_path / "c.ckpt")
     assert "consistency" in result.log[-1] and result.log[-1]["consistency"] > 0
     assert [p["step"] for p in result.curve] == [10, 20, 30] and calls == [False] * 3
@@ -117,15 +137,107 @@ def test_consistency_weight_reaches_the_objective_and_the_curve_is_recorded(data
     assert polish.weights(25)["cycle_u"] == 50.0 and polish.weights(5)["cycle_u"] == 1.0
 
 
-def test_init_starts_from_a_checkpoint_and_records_it(data, tmp_path):
+def test_init_starts_from_a_checkpoint_and_records_it(data, tmp_path, tiny_model):
     first = tmp_path / "first.ckpt"
-    trained = train(fresh("koopman"), data, quick(steps=20), checkpoint=first,
+    trained = train(tiny_model("koopman"), data, quick(steps=20), checkpoint=first,
                     extra={"command": "stage one"}, progress=False).model
     second = tmp_path / "second.ckpt"
-    tuned = train(fresh("koopman"), data, quick(steps=1, lr=0.0), checkpoint=second,
+    tuned = train(tiny_model("koopman"), data, quick(steps=1, lr=0.0), checkpoint=second,
                   init=first, progress=False).model  # lr 0: the weights stay the init's
     torch.testing.assert_close(tuned.state_dict(), trained.state_dict())
     recorded = torch.load(second, weights_only=False)["extra"]["init"]
     assert recorded["command"] == "stage one" and recorded["step"] == 20
     with pytest.raises(ValueError, match="holds another model"):
-        train(fresh("convex", icnn_width=8), data, quick(), init=first, progress=False)
+        train(tiny_model("convex"), data, quick(), init=first, progress=False)
+
+
+class _StubMap(torch.nn.Module):
+    """A control map given by two functions; it records every control it encodes."""
+
+    def __init__(self, encode, decode, bound_decoder=True, image=None):
+        super().__init__()
+        self._encode, self._decode, self.bound_decoder = encode, decode, bound_decoder
+        if image is not None:
+            self.image = image
+        self.seen_u, self.seen_z = [], []
+
+    def encode(self, z, u):
+        self.seen_u.append(u.clone())
+        self.seen_z.append(z.clone())
+        return self._encode(u)
+
+    def decode(self, z, v):
+        return self._decode(v)
+
+
+def _two_control_data(chains=3, steps=40, seed=0):
+    from ekm_lite.data import TrajectorySet
+
+    rng = np.random.default_rng(seed)
+    y = rng.normal(size=(chains, steps + 1, 1))
+    return TrajectorySet(y, rng.uniform(-1, 1, (chains, steps, 2)), y.copy(), ("x",))
+
+
+def test_control_map_errors_sample_the_whole_box_of_two_controls(tiny_model):
+    from ekm_lite.train import control_map_errors
+
+    data = _two_control_data()
+    model = tiny_model("extended", n_u=2, head=("x",))
+    swap = lambda u: u.flip(-1)  # noqa: E731  exactly invertible, and the identity on u1 = u2
+    model.control_map = _StubMap(swap, swap)
+    errors = control_map_errors(model, data, n=50, per_state=21)
+    assert errors == {"roundtrip_u_max_pct": 0.0, "roundtrip_u_rms_pct": 0.0,
+                      "roundtrip_v_max_pct": 0.0, "roundtrip_v_rms_pct": 0.0,
+                      "out_of_bounds_max_pct": 0.0}
+    u = model.control_map.seen_u[0]  # the controls it sampled (h(u) comes first)
+    assert u.shape == (50 * 21, 2) and float(u.abs().max()) <= 1
+    assert float((u[:, 0] - u[:, 1]).abs().median()) > 0.3  # not the diagonal
+    for signs in ([1, 1], [1, -1], [-1, 1], [-1, -1]):  # every corner of the box
+        assert bool(((u * torch.tensor(signs)) > 0.8).all(-1).any()), signs
+    # the lifted states are those of the data's histories: y_s..y_{s+T}, u_s..u_{s+T-1}
+    T = model.history
+    with torch.no_grad():
+        every = torch.cat([
+            model.lift(torch.as_tensor(data.y[c, s:s + T + 1][None], dtype=torch.float32),
+                       torch.as_tensor(data.u[c, s:s + T][None], dtype=torch.float32))
+            for c in range(3) for s in range(40 - T)])
+        distance = (model.control_map.seen_z[0][:, None] - every[None]).abs().amax(-1)
+    assert float(distance.min(1).values.max()) < 1e-6
+
+    # a decoder that is not the encoder's inverse reads as one, off the diagonal only
+    model.control_map = _StubMap(swap, lambda v: v)
+    broken = control_map_errors(model, data, n=50, per_state=21)
+    assert broken["roundtrip_u_max_pct"] > 150 and broken["roundtrip_u_rms_pct"] > 50
+    assert broken["roundtrip_v_max_pct"] > 150
+
+
+def test_control_map_errors_read_bounds_and_a_state_dependent_image(tiny_model):
+    from ekm_lite.train import control_map_errors
+
+    data = _two_control_data()
+    model = tiny_model("extended", n_u=2, head=("x",))
+    model.control_map = _StubMap(lambda u: 1.5 * u, lambda v: v / 1.5)  # leaves the v-box
+    errors = control_map_errors(model, data, n=50)
+    assert errors["roundtrip_u_max_pct"] < 1e-4 and 40 < errors["out_of_bounds_max_pct"] <= 50
+    # inverse on its image [-0.5, 0.5]: the v side samples the image, not the whole v-box
+    half = lambda z: (torch.full((len(z), 2), -0.5), torch.full((len(z), 2), 0.5))  # noqa: E731
+    model.control_map = _StubMap(lambda u: 0.5 * u, lambda v: 2 * v, image=half)
+    errors = control_map_errors(model, data, n=50)
+    assert max(errors.values()) < 1e-4  # h^-1 of the whole v-box would leave the box by 100%
+    model.control_map = _StubMap(lambda u: 0.5 * u, lambda v: 2 * v)
+    assert control_map_errors(model, data, n=50)["out_of_bounds_max_pct"] > 90
+    # an unbounded decoder may leave the control box: only h(u) counts then
+    model.control_map = _StubMap(lambda u: 0.5 * u, lambda v: 2 * v, bound_decoder=False)
+    assert control_map_errors(model, data, n=50)["out_of_bounds_max_pct"] == 0
+
+
+def test_control_map_errors_grid_one_control(tiny_model):
+    from ekm_lite.systems import DoubleWell
+    from ekm_lite.train import control_map_errors
+
+    data = DoubleWell().dataset(n_steps=2_000, n_chains=2, seed=3, progress=False, cache=False)
+    model = tiny_model("extended")
+    model.control_map = _StubMap(lambda u: u, lambda v: v)
+    assert max(control_map_errors(model, data, n=8, per_state=5).values()) == 0
+    u = model.control_map.seen_u[0]
+    torch.testing.assert_close(u[:, 0], torch.linspace(-1, 1, 5).repeat(8))

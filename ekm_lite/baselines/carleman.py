@@ -22,7 +22,9 @@ import torch
 from ekm_lite._checks import check_predict_inputs
 from ekm_lite.systems.double_well import DoubleWell
 
-Polynomial = dict[tuple[int, ...], float]  # exponent tuple -> coefficient
+# a polynomial as its monomials' coefficients: exponent tuple -> coefficient (the dictionary
+# class ekm_lite.baselines.Polynomial is another thing: a lifting for EDMD)
+Coefficients = dict[tuple[int, ...], float]
 
 
 def monomial_exponents(n_states: int, order: int) -> list[tuple[int, ...]]:
@@ -31,8 +33,13 @@ def monomial_exponents(n_states: int, order: int) -> list[tuple[int, ...]]:
     return sorted(exps, key=lambda e: (sum(e), tuple(-a for a in e)))
 
 
-def carleman_matrices(drift: list[Polynomial], control: list[Polynomial], order: int):
+def carleman_matrices(drift: list[Coefficients], control: list[Coefficients], order: int):
     """Truncated Carleman generators A, N for dx_i/dt = drift_i(x) + u control_i(x).
+
+    Args:
+        drift, control: one polynomial per state, each as its coefficients (exponent tuple ->
+            coefficient: ``{(3, 0): -4.0}`` is -4 x_0^3).
+        order: the largest total degree of the monomials kept.
 
     Returns:
         The tuple ``(exponents, A, N)``, the monomial basis and two (m, m) arrays such that

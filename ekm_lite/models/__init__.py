@@ -31,6 +31,30 @@ def make_model(kind: str, config: str | ModelConfig = "small", **overrides) -> L
     return model_cls(config)
 
 
+def model_from_state(kind: str, model_config: dict, state: dict | None = None) -> LiftedModel:
+    """The model a checkpoint or a card describes, with its weights.
+
+    The one step from stored numbers to a model: training checkpoints
+    (:func:`ekm_lite.train.build_from_checkpoint`) and shipped weights
+    (:func:`ekm_lite.pretrained.load_file`) both go through it.
+
+    Args:
+        kind: "koopman", "convex" or "extended".
+        model_config: the config as ``config.to_dict()`` stored it; fields added to the config
+            class since then take their defaults.
+        state: a state dict (floating tensors of any precision are loaded as float32); None
+            leaves the fresh initialization.
+    """
+    if kind not in MODELS:
+        raise ValueError(f"unknown model {kind!r}; choose from {sorted(MODELS)}")
+    _, config_cls = MODELS[kind]
+    model = make_model(kind, config_cls(**model_config))
+    if state is not None:
+        model.load_state_dict({k: v.float() if v.is_floating_point() else v
+                               for k, v in state.items()})
+    return model
+
+
 __all__ = ["MODELS", "ConvexConfig", "ConvexKoopmanModel", "ExtendedConfig",
            "ExtendedKoopmanModel", "KoopmanConfig", "KoopmanModel", "LiftedModel",
-           "ModelConfig", "make_model"]
+           "ModelConfig", "make_model", "model_from_state"]

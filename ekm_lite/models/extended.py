@@ -55,9 +55,14 @@ class ExtendedKoopmanModel(LiftedModel):
 
     Spanbauer & Hunter (2020), "Extended Koopman Models": g is input convex and h_z is a
     bounded, approximately invertible transformation of the control parameterized by the lifted
-    state. An optimizer works on v = h_z(u) inside the box [-1, 1] (the image of the training
-    controls) and applies u = h_z^{-1}(v). ``control_map`` has ``encode`` and ``decode``, the
-    model has :attr:`v_bounds`, and ``dynamics(z, v)`` is convex in (z, v).
+    state. An optimizer works on v = h_z(u) and applies u = h_z^{-1}(v): ``control_map.encode``
+    is h_z (every step of the model goes through it) and ``control_map.decode`` is h_z^{-1}
+    (the model's own steps never call it; an optimizer maps its plan back with it). The box v
+    lies in is the model's :attr:`v_bounds` ([-1, 1] in every coordinate), not an attribute of
+    the control map; a map may reach only part of it for a given z (with
+    ``bound_decoder=False``, or the "bounded" map, whose
+    :meth:`~ekm_lite.nets.BoundedControlMap.image` gives that part). ``dynamics(z, v)`` is
+    convex in (z, v).
     """
 
     kind = "extended"
@@ -75,7 +80,8 @@ class ExtendedKoopmanModel(LiftedModel):
 
     @property
     def v_bounds(self) -> tuple[float, float]:
-        """The box of transformed controls (normalized units)."""
+        """The box of transformed controls v = h_z(u), (low, high) for every coordinate
+        (normalized units): the range the control map is trained or built to stay in."""
         return (-1.0, 1.0)
 
     def step_normalized(self, z: torch.Tensor, u: torch.Tensor) -> torch.Tensor:

@@ -1,39 +1,38 @@
-"""What every controller shares: the call convention, input checks, clipping and fallback.
+"""What every controller shares: the call convention, the lift, warm starts and fallback.
 
 A controller is called with the history a real one would have, positions y_0..y_T (T + 1, 1)
 and past forces u_0..u_{T-1} (T, 1), and returns the next force as a float inside
-[-c_max, c_max]. Subclasses implement :meth:`.Controller.solve`; when a solve fails they fall
-back to the next force of their previous plan and say so in :attr:`.Controller.status`.
+[-c_max, c_max]. :class:`Controller` owns everything around the optimization: the input
+checks, the thread limit, the state estimate (:meth:`~Controller.state`: the model's lift for a
+learned controller), the previous solution shifted by one step as the next warm start, the
+plan, and the fallback to the previous plan when a solve fails. A controller file holds only
+its own program: :meth:`~Controller.optimize` maps a state to a plan, or raises
+:class:`SolveError`. The cost it plans with is :attr:`Controller.cost`, a
+:class:`~ekm_lite.mpc.cost.TrackingCost` whose timestep is the controlled system's.
 """
 
 from __future__ import annotations
 
 import contextlib
 import functools
-import importlib
 
 import numpy as np
 import torch
 
-from ekm_lite._checks import as_float_array
-
-
-def _optional(module: str, extra: str = "mpc"):
-    try:
-        return importlib.import_module(module)
-    except ImportError as err:  # pragma: no cover - depends on the environment
-        raise ImportError(f"ekm_lite.mpc needs the optional dependency {module!r}: "
-                          f"pip install 'ekm_lite[{extra}]'") from err
+from ekm_lite._checks import as_float_array, optional_import
+from ekm_lite.models.base import LiftedModel
+from ekm_lite.mpc.cost import TrackingCost
+from ekm_lite.systems.double_well import DoubleWell
 
 
 def casadi():
     """The casadi module, or a clear ImportError."""
-    return _optional("casadi")
+    return optional_import("casadi", "mpc")
 
 
 def cvxpy():
     """The cvxpy module, or a clear ImportError."""
-    return _optional("cvxpy")
+    return optional_import("cvxpy", "mpc")
 
 
 @functools.cache
@@ -43,7 +42,7 @@ def _threadpools():
     Cached between solves; every new controller clears it, so libraries its construction loaded
     (scipy's BLAS, say) are limited too.
     """
-    return _optional("threadpoolctl").ThreadpoolController()
+    return optional_import("threadpoolctl", "mpc").ThreadpoolController()
 
 
 @contextlib.contextmanager
@@ -62,12 +61,28 @@ def limit_threads(n: int = 1):
         torch.set_num_threads(before)
 
 
+class SolveError(RuntimeError):
+    """A solve gave no usable plan; the controller falls back to its previous one."""
+
+
 class Controller:
     """Base class of the MPC controllers.
 
-    Attributes:
+    Subclasses implement :meth:`optimize` (and :meth:`state`, unless they plan on a learned
+    model's lifted state, which :class:`LearnedController` provides); a controller too simple
+    for a plan may override :meth:`solve` instead.
+
+    Args:
         target, c_max: the task.
         history: T, the number of past forces the controller reads.
+        horizon: N, the steps it plans ahead.
+        velocity: the cost's velocity source, "head" or "difference" (see
+            :class:`~ekm_lite.mpc.cost.TrackingCost`).
+        well: the controlled system (default: the paper's double well); its ``dt`` is the
+            cost's.
+
+    Attributes:
+        cost: the :class:`~ekm_lite.mpc.cost.TrackingCost` the plans minimize.
         plan: the last plan (a dict of arrays: ``forces`` and predicted ``positions``, ...).
         status: "solved", or what went wrong in the last solve.
         clipped: how many returned forces were clipped to the bound since :meth:`reset`.
@@ -76,12 +91,23 @@ class Controller:
 
     kind = "base"
 
-    def __init__(self, target: float, c_max: float, history: int):
+    def __init__(self, target: float, c_max: float, history: int, horizon: int = 1,
+                 velocity: str = "head", well: DoubleWell | None = None):
         if not (np.isfinite(target) and np.isfinite(c_max) and c_max > 0):
             raise ValueError(f"need a finite target and c_max > 0, got {target}, {c_max}")
+        if int(horizon) < 1:
+            raise ValueError(f"horizon must be >= 1, got {horizon}")
         self.target, self.c_max, self.history = float(target), float(c_max), int(history)
+        self.horizon = int(horizon)
+        self.well = well or DoubleWell()
+        self.cost = TrackingCost(self.target, velocity, self.well.dt)
         _threadpools.cache_clear()  # rescan at the first solve: construction may load BLAS
         self.reset()
+
+    @property
+    def velocity(self) -> str:
+        """The cost's velocity source, "head" or "difference"."""
+        return self.cost.velocity
 
     def reset(self) -> None:
         """Forget warm starts and counters (call before each closed loop)."""
@@ -90,6 +116,7 @@ class Controller:
         self.clipped = 0
         self.fallbacks = 0
         self._shift = 0
+        self._solution: tuple | None = None
 
     def __call__(self, y_hist, u_hist) -> float:
         T = self.history
@@ -101,8 +128,6 @@ class Controller:
                              f"{u_hist.shape}")
         with limit_threads():  # the whole step, the lift included, on one thread
             u = self.solve(y_hist, u_hist)
-        if self.status == "solved":
-            self._shift = 0
         if abs(u) > self.c_max * (1 + 1e-6):  # beyond a solver's bound tolerance
             self.clipped += 1
         return float(np.clip(u, -self.c_max, self.c_max))
@@ -110,10 +135,43 @@ class Controller:
     def solve(self, y_hist: np.ndarray, u_hist: np.ndarray) -> float:
         """The next force from checked (T + 1, 1) positions and (T, 1) forces; sets ``status``.
 
-        Subclasses implement it; calling the controller checks the inputs, limits the threads
-        and clips the result to the bound.
+        Estimates the state, optimizes a plan from it and returns the plan's first force; if
+        :meth:`optimize` raises :class:`SolveError`, returns the previous plan's next force.
+        """
+        state = self.state(y_hist, u_hist)
+        try:
+            plan = self.optimize(state)
+        except SolveError as err:
+            self.status = f"failed: {err}"
+            return self.fallback()
+        self.status = plan.pop("status", "solved")
+        self.plan, self._shift = plan, 0
+        return float(plan["forces"][0])
+
+    def state(self, y_hist: np.ndarray, u_hist: np.ndarray) -> np.ndarray:
+        """The state the plan starts from, estimated from the history."""
+        raise NotImplementedError
+
+    def optimize(self, state: np.ndarray) -> dict:
+        """A plan from ``state``: a dict with ``forces`` (N,) and whatever else it predicts.
+
+        A plan may carry a ``status`` (default "solved") that says how it was reached.
+        Subclasses store what the next step should start from with :meth:`keep`.
+
+        Raises:
+            SolveError: no usable plan.
         """
         raise NotImplementedError
+
+    def keep(self, *arrays: np.ndarray) -> None:
+        """Store a solution (arrays over the horizon, time first) to warm start the next step."""
+        self._solution = arrays
+
+    def warm_start(self) -> tuple | None:
+        """The kept solution shifted by one step, its last step repeated (None after reset)."""
+        if self._solution is None:
+            return None
+        return tuple(np.concatenate([a[1:], a[-1:]]) for a in self._solution)
 
     def fallback(self) -> float:
         """The next force of the previous plan (0 if there is none); counts the fallback."""
@@ -122,3 +180,78 @@ class Controller:
         if self.plan is None or self._shift >= len(self.plan["forces"]):
             return 0.0
         return float(self.plan["forces"][self._shift])
+
+
+class LearnedController(Controller):
+    """A controller that plans on a learned model's lifted state.
+
+    Args:
+        model: the trained model, of one of the class's :attr:`model_kinds`.
+        target, c_max, horizon, velocity, well: as for :class:`Controller`.
+
+    Attributes:
+        model: the model, in eval mode.
+        scale: (a, c) with normalized control = a u + c (:func:`force_scaling`).
+        C, d: the rows of the lifted state giving the outputs the cost reads
+            (:func:`output_map`).
+    """
+
+    model_kinds: tuple[str, ...] = ()
+
+    def __init__(self, model: LiftedModel, target: float, c_max: float, horizon: int,
+                 velocity: str = "head", well: DoubleWell | None = None):
+        if model.kind not in self.model_kinds:
+            raise ValueError(f"{type(self).__name__} needs a model of kind "
+                             f"{' or '.join(map(repr, self.model_kinds))}, got {model.kind!r}")
+        self.model = model.eval()
+        self.scale = force_scaling(model, c_max)
+        self.C, self.d = output_map(model, velocity)
+        super().__init__(target, c_max, model.history, horizon, velocity, well)
+
+    def state(self, y_hist: np.ndarray, u_hist: np.ndarray) -> np.ndarray:
+        """z_T, the model's lift of the history (float64)."""
+        return lift(self.model, y_hist, u_hist)
+
+
+def lift(model: LiftedModel, y_hist: np.ndarray, u_hist: np.ndarray) -> np.ndarray:
+    """z_T of one history (T+1, n_y), (T, n_u), float64."""
+    with torch.no_grad():
+        z = model.lift(torch.as_tensor(y_hist[None], dtype=torch.float32),
+                       torch.as_tensor(u_hist[None], dtype=torch.float32))
+    return z[0].double().numpy()
+
+
+def force_scaling(model: LiftedModel, c_max: float) -> tuple[np.ndarray, np.ndarray]:
+    """(a, c) with normalized control = a u + c for physical forces u of the model's box.
+
+    Raises:
+        ValueError: ``c_max`` leaves the box of controls the model was trained on.
+    """
+    lo, hi = (t.double().numpy() for t in (model.u_low, model.u_high))
+    if c_max > np.min(np.abs(np.r_[lo, hi])) + 1e-9:
+        raise ValueError(f"c_max {c_max} leaves the model's training box [{lo}, {hi}]")
+    return 2 / (hi - lo), -(hi + lo) / (hi - lo)
+
+
+def output_map(model: LiftedModel, velocity: str) -> tuple[np.ndarray, np.ndarray]:
+    """C, d of the outputs the tracking cost reads, as rows on the lifted state.
+
+    ``velocity="head"``: (x, v), v from the model's supervised velocity head;
+    ``"difference"``: x alone (the cost differences consecutive positions).
+
+    Raises:
+        ValueError: an unknown velocity source, or a head without the quantities it needs.
+    """
+    names = model.config.head
+    if velocity not in ("head", "difference"):
+        raise ValueError(f"velocity must be 'head' or 'difference', got {velocity!r}")
+    if "x" not in names:
+        raise ValueError(f"the model's head {names} has no position x to track")
+    if velocity == "head" and "v" not in names:
+        raise ValueError(f"the model's head {names} has no velocity: use velocity='difference'")
+    rows = [names.index("x")] + ([names.index("v")] if velocity == "head" else [])
+    C = np.zeros((len(rows), model.config.n_z))
+    scale, mean = model.head_scale.double().numpy(), model.head_mean.double().numpy()
+    for i, r in enumerate(rows):
+        C[i, r] = scale[r]
+    return C, mean[rows]

@@ -30,11 +30,17 @@ import numpy as np
 import torch
 
 from ekm_lite.models.base import LiftedModel
-from ekm_lite.mpc.base import Controller, cvxpy, limit_threads
-from ekm_lite.mpc.derivatives import AffineNet
-from ekm_lite.mpc.export import icnn_cvxpy, icnn_weights
-from ekm_lite.mpc.linear import force_scaling, lift, output_map
-from ekm_lite.mpc.tasks import Q_V, Q_X, R_U
+from ekm_lite.mpc._derivatives import AffineNet
+from ekm_lite.mpc.base import (
+    LearnedController,
+    SolveError,
+    cvxpy,
+    force_scaling,
+    limit_threads,
+    output_map,
+)
+from ekm_lite.mpc.cost import TrackingCost
+from ekm_lite.mpc.networks import icnn_cvxpy, icnn_weights
 
 
 @dataclass
@@ -66,7 +72,8 @@ class ConvexPrograms:
 
     Args:
         model: a :class:`~ekm_lite.models.ConvexKoopmanModel`.
-        target, c_max: the task.
+        target, c_max: the task (the tracking cost of :class:`~ekm_lite.mpc.cost.TrackingCost`
+            with the model's velocity head).
         horizon: N.
         state_weights: optional (n_z,) positive weights w: the cost becomes
             ``sum_k w . z_k + R |u_k|^2`` instead of the tracking cost. It is non-decreasing in
@@ -90,6 +97,8 @@ class ConvexPrograms:
         n_z, n_u, N = model.config.n_z, model.config.n_u, horizon
         self._a, self._c = force_scaling(model, c_max)  # normalized = a u + c
         self.C, self.d = output_map(model, "head")
+        self.tracking = TrackingCost(target)
+        P, base, _ = self.tracking.residual_map(N)  # no difference velocity: D = 0
         self.weights = icnn_weights(model.dynamics.icnn)
         self._g = AffineNet.from_icnn(model.dynamics.icnn)  # numpy float64 g and Jacobians
         self.z0 = cp.Parameter(n_z)
@@ -114,8 +123,8 @@ class ConvexPrograms:
                 raise ValueError(f"state_weights must be ({n_z},) and positive")
             state_cost = cp.sum(self.Z @ self.state_weights)
         else:
-            state_cost = Q_X * cp.sum_squares(Y[:, 0] - target) + Q_V * cp.sum_squares(Y[:, 1])
-        cost = state_cost + R_U * cp.sum_squares((self.V - self._c) / self._a)
+            state_cost = cp.sum_squares(P @ cp.vec(Y, order="C") + base)
+        cost = state_cost + self.tracking.r_u * cp.sum_squares((self.V - self._c) / self._a)
         self.cost = cost
         self._relaxed = cp.Problem(cp.Minimize(cost), above + box)
         self._ccp = cp.Problem(cp.Minimize(cost + self.tau * cp.sum(self.S)),
@@ -134,12 +143,10 @@ class ConvexPrograms:
 
     def plan_cost(self, Z: np.ndarray, V: np.ndarray) -> float:
         """The program's cost of lifted states Z (N, n_z) and normalized controls V."""
-        Y = Z @ self.C.T + self.d
         u = (V - self._c) / self._a
         if self.state_weights is not None:
-            return float(np.sum(Z @ self.state_weights) + R_U * np.sum(u**2))
-        return float(Q_X * np.sum((Y[:, 0] - self.target) ** 2) + Q_V * np.sum(Y[:, 1] ** 2)
-                     + R_U * np.sum(u**2))
+            return float(np.sum(Z @ self.state_weights) + self.tracking.r_u * np.sum(u**2))
+        return float(self.tracking.stage(Z @ self.C.T + self.d, u).sum())
 
     def _jacobians(self, X: np.ndarray) -> np.ndarray:
         return self._g.linearize(X).jacobian  # (N, n_z, n_z + n_u)
@@ -151,7 +158,7 @@ class ConvexPrograms:
             problem.solve(solver="CLARABEL")
         self.last_status = problem.status  # "optimal" or "optimal_inaccurate"
         if problem.status not in ("optimal", "optimal_inaccurate"):
-            raise RuntimeError(f"convex program failed: {problem.status}")
+            raise SolveError(f"convex program failed: {problem.status}")
 
     def _plan(self, z0: np.ndarray, program_cost: float, rounds: int) -> ConvexPlan:
         Z, V = np.asarray(self.Z.value), np.asarray(self.V.value)
@@ -231,36 +238,27 @@ def monotone_copy(model: LiftedModel, contraction: float = 0.9) -> LiftedModel:
     return out.eval()
 
 
-class CCPMPC(Controller):
+class CCPMPC(LearnedController):
     """Convex Koopman MPC solved by the penalty CCP each step (slow: a teaching controller).
 
     Each step starts the procedure from the previous plan's controls, shifted by one step.
     """
 
     kind = "convex"
+    model_kinds = ("convex",)
 
     def __init__(self, model: LiftedModel, target: float = 1.0, c_max: float = 1.0,
                  horizon: int = 20, **ccp_options):
-        super().__init__(target, c_max, history=model.history)
-        self.model, self.horizon = model.eval(), horizon
+        super().__init__(model, target, c_max, horizon)
         self.programs = ConvexPrograms(model, target, c_max, horizon)
         self.ccp_options = ccp_options
 
-    def reset(self) -> None:
-        super().reset()
-        self._V = None
-
-    def solve(self, y_hist: np.ndarray, u_hist: np.ndarray) -> float:
-        z0 = lift(self.model, y_hist, u_hist)
-        V0 = None if self._V is None else np.concatenate([self._V[1:], self._V[-1:]])
-        try:
-            plan = self.programs.ccp(z0, V0, **self.ccp_options)
-        except RuntimeError as err:
-            self.status = f"failed: {err}"
-            return self.fallback()
-        self.status = "solved"
-        self._V = self.programs._a * plan.forces[:, None] + self.programs._c
+    def optimize(self, z0: np.ndarray) -> dict:
+        shifted = self.warm_start()
+        plan = self.programs.ccp(z0, None if shifted is None else shifted[0],
+                                 **self.ccp_options)
+        a, c = self.scale
+        self.keep(a * plan.forces[:, None] + c)
         x = plan.rolled @ self.programs.C[0] + self.programs.d[0]
-        self.plan = {"forces": plan.forces, "positions": x, "lifted0": z0,
-                     "rounds": plan.rounds, "cost": plan.cost}
-        return float(plan.forces[0])
+        return {"forces": plan.forces, "positions": x, "lifted0": z0, "rounds": plan.rounds,
+                "cost": plan.cost}

@@ -3,7 +3,7 @@
 The plan is over lifted states z_1..z_N and transformed controls v_0..v_{N-1} with the
 equality z_{k+1} = g(z_k, v_k), g the trained ICNN, solved by IPOPT from the previous plan
 shifted by one step; the program and its derivatives are evaluated in numpy
-(:mod:`ekm_lite.mpc.nlp`). For the Convex Koopman model v is the normalized force;
+(``ekm_lite.mpc._nlp``). For the Convex Koopman model v is the normalized force;
 for the Extended Koopman model v = h_z(u), the applied force is u = h_z^{-1}(v) (the decoder),
 and the force bound becomes the nonlinear constraint ``|h_z^{-1}(v)| <= c_max``: a task's bound
 is a state-dependent set in v, narrower than the v-box the model was trained on.
@@ -19,26 +19,25 @@ import numpy as np
 import torch
 
 from ekm_lite.models.base import LiftedModel
-from ekm_lite.mpc.base import Controller, casadi
-from ekm_lite.mpc.derivatives import AffineNet
-from ekm_lite.mpc.export import icnn_casadi, icnn_weights, mlp_casadi
-from ekm_lite.mpc.linear import force_scaling, lift, output_map
-from ekm_lite.mpc.nlp import LiftedProgram, ipopt_solver
-from ekm_lite.mpc.tasks import Q_V, Q_X, R_U
+from ekm_lite.mpc._derivatives import AffineNet
+from ekm_lite.mpc._nlp import LiftedProgram, ipopt_solver
+from ekm_lite.mpc.base import LearnedController, SolveError, casadi
+from ekm_lite.mpc.cost import TrackingCost
+from ekm_lite.mpc.networks import icnn_casadi, icnn_weights, mlp_casadi
+from ekm_lite.systems.double_well import DoubleWell
 
 
-class ConvexMPC(Controller):
-    """MPC with a trained Convex or Extended Koopman model, solved by IPOPT.
+class ConvexMPC(LearnedController):
+    """MPC with a trained Convex Koopman model, solved by IPOPT.
 
     Args:
-        model: a convex or extended model (``load_pretrained("double_well", "extended")``).
+        model: a convex model (``load_pretrained("double_well_control", "convex")``).
         target, c_max: the task.
         horizon: N (the swing over the barrier needs about 40).
         velocity: "head" (the model's supervised v) or "difference" ((x_k - x_{k-1}) / dt).
         max_iter: IPOPT iterations per warm-started MPC step.
         cold_max_iter: IPOPT iterations for the first solve after :meth:`reset`, which has no
             previous plan and starts from a rollout under zero force, far from the optimum.
-        dt: the system's timestep (for ``velocity="difference"``).
         ipopt: extra CasADi / IPOPT options (e.g. ``{"ipopt.hessian_approximation":
             "limited-memory"}``).
         symbolic: "SX" or "MX" for the networks written into CasADi (``derivatives="casadi"``
@@ -47,52 +46,33 @@ class ConvexMPC(Controller):
             equations by at most this much (counted in ``unconverged``); otherwise the
             controller falls back to the shifted previous plan.
         derivatives: "numpy" (the program and its per-step derivative blocks evaluated in
-            numpy, :mod:`ekm_lite.mpc.nlp`: fast) or "casadi" (the networks written into
+            numpy, ``ekm_lite.mpc._nlp``: fast) or "casadi" (the networks written into
             CasADi, automatic sparse derivatives: the slow, independent reference).
+        well: the controlled system (its dt enters the difference velocity).
 
     Attributes:
         plan: ``forces`` (N,), ``positions`` (N,), ``lifted`` (N, n_z), ``v`` (N, n_u).
     """
 
     kind = "convex"
+    model_kinds = ("convex",)
 
     def __init__(self, model: LiftedModel, target: float = 1.0, c_max: float = 1.0,
                  horizon: int = 40, velocity: str = "head", max_iter: int = 100,
-                 cold_max_iter: int = 500,
-                 dt: float = 0.1, ipopt: dict | None = None, symbolic: str | None = None,
-                 derivatives: str = "numpy", max_violation: float = 1e-3):
-        if model.kind not in ("convex", "extended"):
-            raise ValueError(f"ConvexMPC needs a convex or extended model, got {model.kind!r}")
-        if model.kind == "extended" and not hasattr(model.control_map, "decoder"):
-            raise ValueError("ConvexMPC writes the paper's autoencoder control map into its "
-                             "program; this model's control_map is "
-                             f"{type(model.control_map).__name__}, which it does not support")
-        super().__init__(target, c_max, history=model.history)
-        self.kind = model.kind
-        casadi()  # a clear ImportError before any work
-        self.model, self.horizon, self.velocity = model.eval(), horizon, velocity
-        self.max_violation = max_violation
-        N, n_z, n_u = horizon, model.config.n_z, model.config.n_u
-        self._a, self._c = force_scaling(model, c_max)  # normalized = a u + c
-        C, d = output_map(model, velocity)
-
+                 cold_max_iter: int = 500, ipopt: dict | None = None,
+                 symbolic: str | None = None, derivatives: str = "numpy",
+                 max_violation: float = 1e-3, well: DoubleWell | None = None):
         if derivatives not in ("numpy", "casadi"):
             raise ValueError(f"derivatives must be 'numpy' or 'casadi', got {derivatives!r}")
-        extended, self._derivatives = model.kind == "extended", derivatives
-        self._program = LiftedProgram(
-            AffineNet.from_icnn(model.dynamics.icnn),
-            AffineNet.from_residual_mlp(model.control_map.decoder) if extended else None,
-            N, C, d, target, (self._a, self._c), velocity, dt)
-        v_lo, v_hi = -np.ones((N, n_u)), np.ones((N, n_u))
-        lbg, ubg = np.zeros(n_z * N), np.zeros(n_z * N)
-        if extended:  # the applied force h_z^{-1}(v) within the task's bound
-            lbg, ubg = np.r_[lbg, np.full(n_u * N, -c_max)], np.r_[ubg, np.full(n_u * N, c_max)]
-        else:  # the bound is a box on v
-            v_lo = np.broadcast_to(self._a * -c_max + self._c, (N, n_u))
-            v_hi = np.broadcast_to(self._a * c_max + self._c, (N, n_u))
-        self._lbw = np.r_[np.full(n_z * N, -np.inf), v_lo.ravel()]
-        self._ubw = np.r_[np.full(n_z * N, np.inf), v_hi.ravel()]
-        self._lbg, self._ubg = lbg, ubg
+        super().__init__(model, target, c_max, horizon, velocity, well)
+        casadi()  # a clear ImportError before any work
+        self.max_violation, self._derivatives = max_violation, derivatives
+        N, n_z, n_u = horizon, model.config.n_z, model.config.n_u
+        self._sizes = (N, n_z, n_u)
+        self._program = LiftedProgram(AffineNet.from_icnn(model.dynamics.icnn),
+                                      self._decoder_net(), N, self.C, self.d, self.cost,
+                                      self.scale)
+        self._lbw, self._ubw, self._lbg, self._ubg = self._bounds()
         self._solvers, self._callbacks = {}, []  # warm and cold starts: only max_iter differs
         for start, iterations in (("warm", max_iter), ("cold", cold_max_iter)):
             opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
@@ -101,81 +81,124 @@ class ConvexMPC(Controller):
                 self._solvers[start], keep = ipopt_solver(self._program, opts)
                 self._callbacks += keep  # CasADi holds no reference to them
             else:
-                self._solvers[start] = _casadi_solver(model, N, C, d, target, velocity, dt,
-                                                      self._a, self._c, symbolic, opts)
-        self._solver = self._solvers["warm"]
-        self._sizes = (N, n_z, n_u)
+                nlp = _casadi_program(model, self.cost, N, self.C, self.d, self.scale,
+                                      symbolic)
+                self._solvers[start] = casadi().nlpsol("ekm_mpc", "ipopt", nlp, opts)
 
-    def reset(self) -> None:
-        super().reset()
-        self._guess = None
-        self.unconverged = 0
+    # ---- what the extended controller changes -------------------------------------------
+    def _decoder_net(self) -> AffineNet | None:
+        """The control map's decoder in the program (None: the control is v itself)."""
+        return None
 
-    def _initial(self, z0: np.ndarray) -> np.ndarray:
+    def _bounds(self):
+        """Bounds on w = [Z, V] and on the constraints: for this model a box on v."""
         N, n_z, n_u = self._sizes
-        if self._guess is not None:  # shift the previous plan, repeat its last step
-            Z, V = self._guess
-            Z = np.concatenate([Z[1:], Z[-1:]])
-            V = np.concatenate([V[1:], V[-1:]])
-        else:  # roll the model out under zero force
-            with torch.no_grad():
-                u = torch.zeros(1, N, n_u)
-                Z = self.model.rollout_lifted(torch.as_tensor(z0[None], dtype=torch.float32),
-                                              u)[0].double().numpy()
-            zs = np.concatenate([z0[None], Z[:-1]])
-            V = self._encode(zs, np.zeros((N, n_u)))
-        return np.r_[Z.ravel(), V.ravel()]
+        a, c = self.scale
+        v_lo = np.broadcast_to(a * -self.c_max + c, (N, n_u))
+        v_hi = np.broadcast_to(a * self.c_max + c, (N, n_u))
+        inf = np.full(n_z * N, np.inf)
+        return (np.r_[-inf, v_lo.ravel()], np.r_[inf, v_hi.ravel()], np.zeros(n_z * N),
+                np.zeros(n_z * N))
 
     def _encode(self, zs: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """v = h_z(u) of physical forces (N, n_u) at lifted states (N, n_z)."""
-        u_n = self._a * u + self._c
-        if self.model.kind != "extended":
-            return u_n
+        """v of physical forces u (N, n_u) at lifted states zs (N, n_z): here normalized u."""
+        a, c = self.scale
+        return a * u + c
+
+    # ---- one MPC step -------------------------------------------------------------------
+    def reset(self) -> None:
+        super().reset()
+        self.unconverged = 0
+
+    def _initial(self, z0: np.ndarray) -> tuple[np.ndarray, str]:
+        """The starting point of IPOPT and which solver runs: warm (the shifted previous
+        solution) or cold (the model rolled out under zero force)."""
+        N, n_z, n_u = self._sizes
+        shifted = self.warm_start()
+        if shifted is not None:
+            Z, V = shifted
+            return np.r_[Z.ravel(), V.ravel()], "warm"
+        with torch.no_grad():
+            u = torch.zeros(1, N, n_u)
+            Z = self.model.rollout_lifted(torch.as_tensor(z0[None], dtype=torch.float32),
+                                          u)[0].double().numpy()
+        V = self._encode(np.concatenate([z0[None], Z[:-1]]), np.zeros((N, n_u)))
+        return np.r_[Z.ravel(), V.ravel()], "cold"
+
+    def optimize(self, z0: np.ndarray) -> dict:
+        N, n_z, n_u = self._sizes
+        guess, start = self._initial(z0)
+        if not np.all(np.isfinite(guess)):
+            raise SolveError("the model's rollout from this state is not finite")
+        solver = self._solvers[start]
+        self._program.z0 = z0  # the numpy program reads it; the CasADi one takes it as p
+        parameter = {"p": z0} if self._derivatives == "casadi" else {}
+        sol = solver(x0=guess, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg, ubg=self._ubg,
+                     **parameter)
+        stats = solver.stats()
+        w = np.asarray(sol["x"]).ravel()
+        if not np.all(np.isfinite(w)):
+            raise SolveError(stats["return_status"])
+        violation = float(np.max(np.abs(self._program.constraints(w, z0)[: n_z * N])))
+        Z, V = w[: n_z * N].reshape(N, n_z), w[n_z * N:].reshape(N, n_u)
+        self.keep(Z, V)  # the next step starts here, converged or not
+        plan = {"forces": self._program.forces(w, z0)[:, 0], "positions":
+                self._program.positions(w), "lifted": Z, "v": V, "lifted0": z0,
+                "iterations": stats["iter_count"], "violation": violation}
+        if stats["return_status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
+            return plan
+        if violation <= self.max_violation:  # feasible but not optimal: still a valid plan
+            self.unconverged += 1
+            return {**plan, "status": f"not converged ({stats['return_status']}); plan used"}
+        raise SolveError(f"{stats['return_status']}, model equations violated by "
+                         f"{violation:.1e}")
+
+
+class ExtendedMPC(ConvexMPC):
+    """MPC with a trained Extended Koopman model, solved by IPOPT.
+
+    The plan is over v = h_z(u); the applied force is the decoder's u = h_z^{-1}(v), and the
+    task's bound is the nonlinear constraint ``|h_z^{-1}(v_k)| <= c_max`` (a state-dependent
+    set in v, narrower than the v-box the model was trained on). Arguments as for
+    :class:`ConvexMPC`, with ``model`` an extended model
+    (``load_pretrained("double_well_control", "extended")``) whose control map is the
+    paper's autoencoder.
+    """
+
+    kind = "extended"
+    model_kinds = ("extended",)
+
+    def __init__(self, model: LiftedModel, *args, **kwargs):
+        if model.kind == "extended" and not hasattr(model.control_map, "decoder"):
+            raise ValueError("ExtendedMPC writes the paper's autoencoder control map into its "
+                             "program; this model's control_map is "
+                             f"{type(model.control_map).__name__}, which it does not support")
+        super().__init__(model, *args, **kwargs)
+
+    def _decoder_net(self) -> AffineNet:
+        return AffineNet.from_residual_mlp(self.model.control_map.decoder)
+
+    def _bounds(self):
+        """v within the training box; the applied force h_z^{-1}(v) within the task's bound."""
+        N, n_z, n_u = self._sizes
+        inf = np.full(n_z * N, np.inf)
+        return (np.r_[-inf, -np.ones(N * n_u)], np.r_[inf, np.ones(N * n_u)],
+                np.r_[np.zeros(n_z * N), np.full(n_u * N, -self.c_max)],
+                np.r_[np.zeros(n_z * N), np.full(n_u * N, self.c_max)])
+
+    def _encode(self, zs: np.ndarray, u: np.ndarray) -> np.ndarray:
         with torch.no_grad():
             return self.model.control_map.encode(
                 torch.as_tensor(zs, dtype=torch.float32),
-                torch.as_tensor(u_n, dtype=torch.float32)).double().numpy()
-
-    def solve(self, y_hist: np.ndarray, u_hist: np.ndarray) -> float:
-        N, n_z, n_u = self._sizes
-        z0 = lift(self.model, y_hist, u_hist)
-        start = "cold" if self._guess is None else "warm"
-        self._solver = self._solvers[start]
-        guess = self._initial(z0)
-        if not np.all(np.isfinite(guess)):
-            self.status = "failed: the model's rollout from this state is not finite"
-            return self.fallback()
-        self._program.z0 = z0  # the numpy program reads it; the CasADi one takes it as p
-        parameter = {"p": z0} if self._derivatives == "casadi" else {}
-        sol = self._solver(x0=guess, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg,
-                           ubg=self._ubg, **parameter)
-        stats = self._solver.stats()
-        w = np.asarray(sol["x"]).ravel()
-        if not np.all(np.isfinite(w)):
-            self.status = "failed: " + stats["return_status"]
-            return self.fallback()
-        violation = float(np.max(np.abs(self._program.constraints(w, z0)[: n_z * N])))
-        U, X = self._program.forces(w, z0)[:, 0], self._program.positions(w)
-        Z, V = w[: n_z * N].reshape(N, n_z), w[n_z * N:].reshape(N, n_u)
-        self._guess = (Z, V)  # the next step starts here, converged or not
-        if stats["return_status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
-            self.status = "solved"
-        elif violation <= self.max_violation:  # feasible but not optimal: still a valid plan
-            self.status = f"not converged ({stats['return_status']}); plan used"
-            self.unconverged += 1
-        else:
-            self.status = (f"failed: {stats['return_status']}, model equations violated by "
-                           f"{violation:.1e}")
-            return self.fallback()
-        self.plan = {"forces": U, "positions": X, "lifted": Z, "v": V,
-                     "lifted0": z0, "iterations": stats["iter_count"], "violation": violation}
-        return float(U[0])
+                torch.as_tensor(super()._encode(zs, u), dtype=torch.float32)).double().numpy()
 
 
-def _casadi_solver(model, N, C, d, target, velocity, dt, a, c, symbolic, opts):
-    """IPOPT on the networks written into CasADi, with CasADi's automatic derivatives."""
+def _casadi_program(model: LiftedModel, cost: TrackingCost, N: int, C: np.ndarray,
+                    d: np.ndarray, scale: tuple, symbolic: str | None) -> dict:
+    """The MPC program with the networks written into CasADi: nlpsol's {x, p, f, g}."""
     ca = casadi()
     n_z, n_u = model.config.n_z, model.config.n_u
+    a, c = scale
     # SX (scalar graphs) is fastest for small networks; MX keeps big ones as matrix ops
     sym = getattr(ca, symbolic or ("SX" if n_z * model.config.icnn_width <= 4096 else "MX"))
     z, v = sym.sym("z", n_z), sym.sym("v", n_u)
@@ -193,13 +216,11 @@ def _casadi_solver(model, N, C, d, target, velocity, dt, a, c, symbolic, opts):
     U = (U_n - c[:, None]) / a[:, None]  # physical forces (n_u, N)
     if model.kind == "extended":
         constraints.append(ca.vec(U))
-    Y = ca.mtimes(ca.DM(C), Z) + d  # (x, [v]) at steps 1..N
-    if velocity == "head":
-        vel = Y[1, :]
-    else:
-        x_now = ca.mtimes(ca.DM(C[:1]), z0) + d[0]
-        vel = (Y[0, :] - ca.horzcat(x_now, Y[0, :-1])) / dt
-    cost = Q_X * ca.sumsqr(Y[0, :] - target) + Q_V * ca.sumsqr(vel) + R_U * ca.sumsqr(U)
+    Y = ca.mtimes(ca.DM(C), Z) + d  # outputs (p, N); vec(Y) is the row-major (N, p) stack
+    P, base, D = cost.residual_map(N)
+    n_pos = D.shape[1]
+    x_now = ca.mtimes(ca.DM(C[:n_pos]), z0) + d[:n_pos]
+    r = ca.mtimes(ca.DM(P), ca.vec(Y)) + base + ca.mtimes(ca.DM(D), x_now)
+    objective = ca.sumsqr(r) + cost.r_u * ca.sumsqr(U)
     w = ca.vertcat(ca.vec(Z), ca.vec(V))
-    return ca.nlpsol("ekm_mpc", "ipopt", {"x": w, "p": z0, "f": cost,
-                                          "g": ca.vertcat(*constraints)}, opts)
+    return {"x": w, "p": z0, "f": objective, "g": ca.vertcat(*constraints)}

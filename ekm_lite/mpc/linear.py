@@ -11,29 +11,30 @@ the linear model*.
 from __future__ import annotations
 
 import numpy as np
-import torch
 
+from ekm_lite._checks import optional_import
 from ekm_lite.models.base import LiftedModel
-from ekm_lite.mpc.base import Controller, _optional, cvxpy
-from ekm_lite.mpc.tasks import Q_V, Q_X, R_U
+from ekm_lite.mpc.base import LearnedController, SolveError, cvxpy
+from ekm_lite.mpc.cost import TrackingCost
+from ekm_lite.systems.double_well import DoubleWell
 
 
 class LinearMPC:
-    """Linear model: ``min sum_k |W (y_k - r)|^2 + R |u_k|^2 (+ z_N' P z_N)``, ``|u_k| <= u_max``.
+    """Linear model: the tracking cost over the horizon (+ z_N' P z_N), ``|u_k| <= u_max``.
 
-    The cost is a sum of squares of residuals affine in the stacked forces u = vec(U),
-    ``M u + m(z0)``, with M constant and m(z0) the residuals of the free response, so the
-    program is the box-constrained QP  min u' (M'M + R I) u + 2 m' M u. It is written once in
-    cvxpy with m as a DPP ``Parameter`` (``problem``, the readable definition, solved when
-    ``direct=False``); by default each step hands the same matrices straight to OSQP, set up
-    once and warm started, which skips cvxpy's per-solve canonicalization (about 8 ms here).
+    The cost's residuals (:meth:`~ekm_lite.mpc.cost.TrackingCost.residual_map`) are affine in
+    the stacked forces u = vec(U), ``M u + m(z0)``, with M constant and m(z0) the residuals of
+    the free response, so the program is the box-constrained QP  min u' (M'M + R I) u + 2 m' M u.
+    It is written once in cvxpy with m as a DPP ``Parameter`` (``problem``, the readable
+    definition, solved when ``direct=False``); by default each step hands the same matrices
+    straight to OSQP, set up once and warm started, which skips cvxpy's per-solve
+    canonicalization (about 8 ms here).
 
     Args:
         A, B, b: lifted dynamics z' = A z + B u + b, shapes (n, n), (n, m), (n,).
-        C, d: outputs y = C z + d, shapes (p, n), (p,).
-        weights: (p,) weights of the squared output errors.
-        reference: (p,) output reference r.
-        r_weight: weight R of the squared forces.
+        C, d: outputs y = C z + d the cost reads, shapes (p, n), (p,): positions first, then
+            (with the cost's ``velocity="head"``) velocities; p = ``cost.n_outputs``.
+        cost: the tracking cost.
         u_max: force bound (a scalar or (m,)).
         horizon: N.
         terminal: optional (n, n) PSD matrix P of a terminal cost z_N' P z_N.
@@ -41,25 +42,29 @@ class LinearMPC:
         direct: solve with OSQP on the condensed matrices (True) or through cvxpy (False).
 
     Example:
-        >>> mpc = LinearMPC(np.eye(1), np.ones((1, 1)), np.zeros(1), np.eye(1), np.zeros(1),
-        ...                 weights=np.ones(1), reference=np.ones(1), r_weight=0.01,
-        ...                 u_max=0.5, horizon=5)
-        >>> U = mpc.solve(np.zeros(1))
-        >>> round(float(U[0, 0]), 6)   # push as hard as allowed towards the reference
+        >>> A, B = np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.0], [0.1]])  # (x, v)
+        >>> mpc = LinearMPC(A, B, np.zeros(2), np.eye(2), np.zeros(2),
+        ...                 TrackingCost(target=10.0), u_max=0.5, horizon=5)
+        >>> U = mpc.solve(np.zeros(2))
+        >>> round(float(U[0, 0]), 6)   # push as hard as allowed towards the target
         0.5
     """
 
-    def __init__(self, A, B, b, C, d, weights, reference, r_weight: float, u_max,
-                 horizon: int, terminal=None, solver: str = "OSQP", direct: bool = True):
+    def __init__(self, A, B, b, C, d, cost: TrackingCost, u_max, horizon: int,
+                 terminal=None, solver: str = "OSQP", direct: bool = True):
         A, B, C = (np.asarray(M, dtype=float) for M in (A, B, C))
         b, d = np.asarray(b, float), np.asarray(d, float)
         n, m, p, N = A.shape[0], B.shape[1], C.shape[0], horizon
         if A.shape != (n, n) or B.shape[0] != n or b.shape != (n,) or C.shape[1] != n:
             raise ValueError(f"inconsistent shapes: A {A.shape}, B {B.shape}, b {b.shape}, "
                              f"C {C.shape}")
+        if p != cost.n_outputs or d.shape != (p,):
+            raise ValueError(f"the cost reads {cost.n_outputs} outputs per step, C and d give "
+                             f"{C.shape} and {d.shape}")
         if solver not in ("OSQP", "CLARABEL"):
             raise ValueError(f"solver must be 'OSQP' or 'CLARABEL', got {solver!r}")
         self.A, self.B, self.b, self.C, self.d, self.N = A, B, b, C, d, N
+        self.cost = cost
         # powers A^k, k = 0..N, and the Markov parameters C A^(k-1-j) B
         powers = [np.eye(n)]
         for _ in range(N):
@@ -76,19 +81,15 @@ class LinearMPC:
         drift = np.cumsum(np.concatenate([np.zeros((1, n)), self._powers[:-1] @ b]), 0)
         self._drift = drift  # (N+1, n): drift[k] = sum_{j<k} A^j b
         self._G = G.reshape(N * p, N * m)
-        self._w = np.sqrt(np.asarray(weights, float))  # (p,)
-        self._reference = np.asarray(reference, float)
+        self._P, self._base, self._D = cost.residual_map(N)
+        self._n_pos = self._D.shape[1]
+        M = self._P @ self._G
         self._L = None
         if terminal is not None:  # z_N' P z_N = |L' z_N|^2
             self._L = np.linalg.cholesky(np.asarray(terminal, float) + 1e-12 * np.eye(n))
-        self._setup(self._residual_matrix(Gz.reshape(n, N * m)), r_weight,
-                    np.broadcast_to(np.asarray(u_max, float), (m,)), solver, direct)
-
-    def _residual_matrix(self, Gz: np.ndarray) -> np.ndarray:
-        """M of the residuals M u + m(z0): weighted outputs, then the terminal cost's."""
-        N, p = self.N, self.C.shape[0]
-        M = (self._G.reshape(N, p, -1) * self._w[None, :, None]).reshape(N * p, -1)
-        return M if self._L is None else np.vstack([M, self._L.T @ Gz])
+            M = np.vstack([M, self._L.T @ Gz.reshape(n, N * m)])
+        self._setup(M, cost.r_u, np.broadcast_to(np.asarray(u_max, float), (m,)), solver,
+                    direct)
 
     def _setup(self, M: np.ndarray, r_weight: float, u_max: np.ndarray, solver: str,
                direct: bool) -> None:
@@ -120,14 +121,15 @@ class LinearMPC:
     def residual_offset(self, z0: np.ndarray) -> np.ndarray:
         """m(z0): the cost's residuals under zero force."""
         free, z_N = self.free_response(z0)
-        r = ((free - self._reference[None]) * self._w[None]).ravel()
+        x_now = (self.C @ z0 + self.d)[: self._n_pos]
+        r = self._P @ free.ravel() + self._base + self._D @ x_now
         return r if self._L is None else np.r_[r, self._L.T @ z_N]
 
     def solve(self, z0: np.ndarray) -> np.ndarray:
         """The optimal forces (N, m) from lifted state z0.
 
         Raises:
-            RuntimeError: the solver did not return an optimal solution.
+            SolveError: the solver did not return an optimal solution.
         """
         offset = self.residual_offset(np.asarray(z0, float))
         N, m = self.U.shape
@@ -136,7 +138,7 @@ class LinearMPC:
             self.problem.solve(solver=self.solver)
             if self.problem.status not in ("optimal", "optimal_inaccurate") or (
                     self.U.value is None):
-                raise RuntimeError(f"QP solve failed: {self.problem.status}")
+                raise SolveError(f"QP solve failed: {self.problem.status}")
             return np.asarray(self.U.value)
         q = 2 * self._M.T @ offset
         if self.solver == "CLARABEL":
@@ -144,7 +146,7 @@ class LinearMPC:
         if self._osqp is None:  # set up once; later solves update q and warm start
             import scipy.sparse as sparse
 
-            osqp = _optional("osqp")
+            osqp = optional_import("osqp", "mpc")
             self._osqp = osqp.OSQP()
             self._osqp.setup(self._hessian, q, sparse.eye(N * m, format="csc"), -self._bound,
                              self._bound, verbose=False, eps_abs=1e-9, eps_rel=1e-9,
@@ -153,13 +155,13 @@ class LinearMPC:
             self._osqp.update(q=q)
         result = self._osqp.solve(raise_error=False)  # a failure is reported below
         if result.info.status not in ("solved", "solved inaccurate") or result.x is None:
-            raise RuntimeError(f"QP solve failed: OSQP {result.info.status}")
+            raise SolveError(f"QP solve failed: OSQP {result.info.status}")
         return np.clip(result.x, -self._bound, self._bound).reshape(N, m)
 
     def _clarabel(self, q: np.ndarray) -> np.ndarray:
         import scipy.sparse as sparse
 
-        clarabel = _optional("clarabel")
+        clarabel = optional_import("clarabel", "mpc")
         n = q.shape[0]
         settings = clarabel.DefaultSettings()
         settings.verbose = False
@@ -167,7 +169,7 @@ class LinearMPC:
         sol = clarabel.DefaultSolver(self._hessian, q, A, np.r_[self._bound, self._bound],
                                      [clarabel.NonnegativeConeT(2 * n)], settings).solve()
         if str(sol.status) not in ("Solved", "AlmostSolved"):
-            raise RuntimeError(f"QP solve failed: Clarabel {sol.status}")
+            raise SolveError(f"QP solve failed: Clarabel {sol.status}")
         return np.asarray(sol.x)
 
     def outputs(self, z0: np.ndarray, U: np.ndarray) -> np.ndarray:
@@ -176,48 +178,7 @@ class LinearMPC:
         return free + (self._G @ np.asarray(U, float).ravel()).reshape(free.shape)
 
 
-def lift(model: LiftedModel, y_hist: np.ndarray, u_hist: np.ndarray) -> np.ndarray:
-    """z_T of one history (T+1, n_y), (T, n_u), float64."""
-    with torch.no_grad():
-        z = model.lift(torch.as_tensor(y_hist[None], dtype=torch.float32),
-                       torch.as_tensor(u_hist[None], dtype=torch.float32))
-    return z[0].double().numpy()
-
-
-def force_scaling(model: LiftedModel, c_max: float) -> tuple[np.ndarray, np.ndarray]:
-    """(a, c) with normalized control = a u + c for physical forces u of the model's box.
-
-    Raises:
-        ValueError: ``c_max`` leaves the box of controls the model was trained on.
-    """
-    lo, hi = (t.double().numpy() for t in (model.u_low, model.u_high))
-    if c_max > np.min(np.abs(np.r_[lo, hi])) + 1e-9:
-        raise ValueError(f"c_max {c_max} leaves the model's training box [{lo}, {hi}]")
-    return 2 / (hi - lo), -(hi + lo) / (hi - lo)
-
-
-def output_map(model: LiftedModel, velocity: str, dt: float = 0.1):
-    """C, d of the outputs (x, v) the cost charges, as rows on the lifted state.
-
-    ``velocity="head"`` reads v from the model's supervised velocity head; ``"difference"``
-    uses (x_k - x_{k-1}) / dt of predicted positions (returned as ``None``: the caller forms
-    it from consecutive x rows).
-    """
-    names = model.config.head
-    if velocity not in ("head", "difference"):
-        raise ValueError(f"velocity must be 'head' or 'difference', got {velocity!r}")
-    if velocity == "head" and "v" not in names:
-        raise ValueError(f"the model's head {names} has no velocity: use velocity='difference'")
-    rows = [names.index("x")] + ([names.index("v")] if velocity == "head" else [])
-    n_z = model.config.n_z
-    C = np.zeros((len(rows), n_z))
-    scale, mean = model.head_scale.double().numpy(), model.head_mean.double().numpy()
-    for i, r in enumerate(rows):
-        C[i, r] = scale[r]
-    return C, mean[rows]
-
-
-class KoopmanMPC(Controller):
+class KoopmanMPC(LearnedController):
     """MPC with a trained traditional Koopman model: one QP per step.
 
     Args:
@@ -228,63 +189,25 @@ class KoopmanMPC(Controller):
         velocity: "head" (the model's v) or "difference" (differences of predicted x).
         solver: "OSQP" or "CLARABEL".
         direct: call the solver on the condensed matrices (fast) instead of through cvxpy.
+        well: the controlled system (its dt enters the difference velocity).
     """
 
     kind = "koopman"
+    model_kinds = ("koopman",)
 
     def __init__(self, model: LiftedModel, target: float = 1.0, c_max: float = 1.0,
                  horizon: int = 60, velocity: str = "head", solver: str = "OSQP",
-                 direct: bool = True):
-        if model.kind != "koopman":
-            raise ValueError(f"KoopmanMPC needs a linear (koopman) model, got {model.kind!r}")
-        super().__init__(target, c_max, history=model.history)
-        self.model, self.horizon, self.velocity = model.eval(), horizon, velocity
-        a, c = force_scaling(model, c_max)  # physical force u -> normalized a u + c
+                 direct: bool = True, well: DoubleWell | None = None):
+        super().__init__(model, target, c_max, horizon, velocity, well)
+        a, c = self.scale  # physical force u -> normalized a u + c
         A = model.A.weight.double().detach().numpy()
         Bn = model.B.weight.double().detach().numpy()
-        b = model.B.bias.double().detach().numpy() + Bn @ c
-        B = Bn * a[None]
-        C, d = output_map(model, velocity)
-        weights, reference = np.array([Q_X, Q_V]), np.array([target, 0.0])
-        if velocity == "difference":  # C holds only the position row
-            self._qp = _DifferenceQP(A, B, b, C, d, target, c_max, horizon, solver=solver,
-                                     direct=direct)
-        else:
-            self._qp = LinearMPC(A, B, b, C, d, weights, reference, R_U, c_max, horizon,
-                                 solver=solver, direct=direct)
-        self.A, self.B, self.b = A, B, b
+        self.A, self.B = A, Bn * a[None]
+        self.b = model.B.bias.double().detach().numpy() + Bn @ c
+        self._qp = LinearMPC(self.A, self.B, self.b, self.C, self.d, self.cost, c_max,
+                             horizon, solver=solver, direct=direct)
 
-    def solve(self, y_hist: np.ndarray, u_hist: np.ndarray) -> float:
-        z0 = lift(self.model, y_hist, u_hist)
-        try:
-            U = self._qp.solve(z0)
-        except RuntimeError as err:
-            self.status = f"failed: {err}"
-            return self.fallback()
-        self.status = "solved"
+    def optimize(self, z0: np.ndarray) -> dict:
+        U = self._qp.solve(z0)
         out = self._qp.outputs(z0, U)
-        self.plan = {"forces": U[:, 0].copy(), "positions": out[:, 0].copy(),
-                     "lifted0": z0}
-        return float(U[0, 0])
-
-
-class _DifferenceQP(LinearMPC):
-    """The condensed QP with v_k = (x_k - x_{k-1}) / dt of predicted positions."""
-
-    def __init__(self, A, B, b, C, d, target: float, c_max: float, horizon: int,
-                 dt: float = 0.1, solver: str = "OSQP", direct: bool = True):
-        # X -> velocities (x_0, from the history, enters the offset)
-        self._D = (np.eye(horizon) - np.eye(horizon, k=-1)) / dt
-        self._target, self._dt = target, dt
-        super().__init__(A, B, b, C, d, np.ones(1), np.array([target]), R_U, c_max, horizon,
-                         solver=solver, direct=direct)
-
-    def _residual_matrix(self, Gz: np.ndarray) -> np.ndarray:
-        return np.vstack([np.sqrt(Q_X) * self._G, np.sqrt(Q_V) * self._D @ self._G])
-
-    def residual_offset(self, z0: np.ndarray) -> np.ndarray:
-        free = self.free_response(z0)[0][:, 0]  # (N,) positions under zero force
-        x_now = float((self.C @ z0 + self.d)[0])
-        vel = self._D @ free
-        vel[0] -= x_now / self._dt  # v_1 = (x_1 - x_0) / dt
-        return np.r_[np.sqrt(Q_X) * (free - self._target), np.sqrt(Q_V) * vel]
+        return {"forces": U[:, 0].copy(), "positions": out[:, 0].copy(), "lifted0": z0}

@@ -16,9 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ekm_lite.mpc.cost import TrackingCost
 from ekm_lite.systems.double_well import DoubleWell
-
-Q_X, Q_V, R_U = 1.0, 0.1, 0.01  # weights of the stage cost
 
 
 @dataclass(frozen=True)
@@ -32,7 +31,7 @@ class Task:
         steps: closed-loop steps of 0.1 s.
         x0: the start position (at rest).
         best_cost: the best open-loop cost over the whole run found offline on the true map
-            (the issue's 38-start search: iLQR and IPOPT agree to 1e-8), for reference only.
+            (a search from 38 starts, where iLQR and IPOPT agreed to 1e-8), for reference only.
     """
 
     name: str
@@ -60,8 +59,7 @@ def stage_costs(states: np.ndarray, forces: np.ndarray, target: float) -> np.nda
         states: (N + 1, 2) [x, v] from the start.
         forces: (N,) forces.
     """
-    x, v = states[1:, 0], states[1:, 1]
-    return Q_X * (x - target) ** 2 + Q_V * v**2 + R_U * forces**2
+    return TrackingCost(target).stage(np.asarray(states, float)[1:], forces)
 
 
 @dataclass

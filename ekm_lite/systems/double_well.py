@@ -21,8 +21,18 @@ from ekm_lite.data import TrajectorySet, cached
 _DATA_VERSION = 1  # bump when the generator changes, so old caches are not reused
 
 
-def _substep(x, v, c, h: float, decay: float):
-    """One Euler substep of the paper's scheme; works on numpy arrays and torch tensors."""
+def euler_substep(x, v, c, h: float, decay: float):
+    """One Euler substep of the paper's scheme, (x, v) -> (x', v').
+
+    Written with operators only, so it runs on floats, numpy arrays, torch tensors and CasADi
+    symbols alike (the reference NMPC builds its exact model from it).
+
+    Args:
+        x, v: position and velocity.
+        c: the force.
+        h: the substep, dt / substeps.
+        decay: the damping factor per substep, decay ** (1 / substeps).
+    """
     v = (v + h * (4.0 * x * (1.0 - x * x) + c)) * decay  # velocity first, then damping
     x = x + h * v  # position with the new velocity
     return x, v
@@ -88,7 +98,7 @@ class DoubleWell:
     def _advance(self, x, v, c):
         h, decay = self.dt / self.substeps, self.decay ** (1.0 / self.substeps)
         for _ in range(self.substeps):
-            x, v = _substep(x, v, c, h, decay)
+            x, v = euler_substep(x, v, c, h, decay)
         return x, v
 
     def _check(self, state0, controls, state_name: str = "state0"):
@@ -185,7 +195,7 @@ class DoubleWell:
             x, v, dx, dv = x0, v0, np.zeros_like(x0), np.ones_like(x0)
             for _ in range(self.substeps):  # tangent of the substep, d/dv0
                 dv = (dv + h * (4.0 - 12.0 * x * x) * dx) * decay
-                x, v = _substep(x, v, c, h, decay)
+                x, v = euler_substep(x, v, c, h, decay)
                 dx = dx + h * dv
             residual = x - x1
             v0 = v0 - residual / dx

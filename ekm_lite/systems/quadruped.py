@@ -161,8 +161,24 @@ class Quadruped:
             atomic_write(path, lambda tmp: Path(tmp).write_text(text))
         return path
 
-    def _connect(self):
-        """A fresh PyBullet client with the plane and the robot: (client, robot, masses)."""
+    def connect(self):
+        """A fresh PyBullet simulation of the robot, standing on the plane, to look at directly.
+
+        It is the simulation every trajectory runs in: gravity on, a physics step of
+        ``dt / substeps``, the robot of :meth:`urdf` loaded with the file's inertia at 0.45 m,
+        hips and knees bent to stand. Query it with PyBullet's own calls (``getJointInfo``,
+        ``getDynamicsInfo``, ...), and disconnect the client when done.
+
+        Returns:
+            ``(client, robot, masses)``: the ``BulletClient``, the robot's body id and the
+            masses in kg of its base (first) and its 16 links.
+
+        Example:
+            >>> client, robot, masses = Quadruped().connect()
+            >>> masses.shape, client.getNumJoints(robot)
+            ((17,), 16)
+            >>> client.disconnect()
+        """
         pybullet, pybullet_data, bullet_client = _pybullet()
         with _silent_stdout():
             client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
@@ -299,7 +315,7 @@ class Quadruped:
     def _run(self, burn: np.ndarray, u: np.ndarray, frames: int = 0,
              frame_size: tuple[int, int] = (320, 240)) -> Trajectory:
         u = u.astype(np.float32)  # the stored controls are exactly the applied ones
-        client, robot, masses = self._connect()
+        client, robot, masses = self.connect()
         try:
             for control in burn:
                 self._step(client, robot, control)

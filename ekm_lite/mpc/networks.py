@@ -16,17 +16,18 @@ from ekm_lite.nets.icnn import ICNN
 from ekm_lite.nets.mlp import ResidualMLP
 
 
-def _np(t) -> np.ndarray:
+def float64(t) -> np.ndarray:
+    """A torch tensor (or parameter) as a float64 numpy array, detached."""
     return t.detach().double().cpu().numpy()
 
 
 def icnn_weights(icnn: ICNN) -> dict:
     """The ICNN's weights as float64 arrays, the hidden-to-hidden ones made non-negative."""
     return {
-        "W": [(_np(layer.weight), _np(layer.bias)) for layer in icnn.W],
-        "U": [_np(icnn.positive(raw)) for raw in icnn.U],
-        "U_out": _np(icnn.positive(icnn.U_out)),
-        "W_out": (_np(icnn.W_out.weight), _np(icnn.W_out.bias)),
+        "W": [(float64(layer.weight), float64(layer.bias)) for layer in icnn.W],
+        "U": [float64(icnn.positive(raw)) for raw in icnn.U],
+        "U_out": float64(icnn.positive(icnn.U_out)),
+        "W_out": (float64(icnn.W_out.weight), float64(icnn.W_out.bias)),
         "activation": icnn.activation,
     }
 
@@ -78,8 +79,8 @@ def icnn_casadi(weights: dict, x):
 def mlp_casadi(net: ResidualMLP, x):
     """A ResidualMLP (SiLU residual layers) as a CasADi expression of a column ``x``."""
     ca = casadi()
-    h = ca.mtimes(ca.DM(_np(net.inp.weight)), x) + _np(net.inp.bias)
+    h = ca.mtimes(ca.DM(float64(net.inp.weight)), x) + float64(net.inp.bias)
     for layer in net.layers:
-        s = ca.mtimes(ca.DM(_np(layer.weight)), h) + _np(layer.bias)
+        s = ca.mtimes(ca.DM(float64(layer.weight)), h) + float64(layer.bias)
         h = h + s / (1 + ca.exp(-s))  # SiLU
-    return ca.mtimes(ca.DM(_np(net.out.weight)), h) + _np(net.out.bias)
+    return ca.mtimes(ca.DM(float64(net.out.weight)), h) + float64(net.out.bias)

@@ -1,5 +1,7 @@
 """Batched values, Jacobians and weighted Hessians of the networks an MPC step differentiates.
 
+Internal to :mod:`ekm_lite.mpc` (the ICNN controllers' program uses it).
+
 Both networks the ICNN controllers differentiate, the ICNN g(z, v) and the control map's
 decoder, are *affine-elementwise* graphs: every hidden layer applies an elementwise activation
 to an affine function of the input x and of all earlier hidden layers, and the output is affine
@@ -21,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ekm_lite.mpc.export import _np, icnn_weights
+from ekm_lite.mpc.networks import float64, icnn_weights
 from ekm_lite.nets.icnn import ICNN
 from ekm_lite.nets.mlp import ResidualMLP
 
@@ -45,7 +47,7 @@ def _silu(s):
 
 
 #: activation -> (act, act', act''), each a function of a pre-activation array.
-ACTIVATIONS = {"softplus": _softplus, "relu": _relu, "silu": _silu}
+ACTIVATION_DERIVATIVES = {"softplus": _softplus, "relu": _relu, "silu": _silu}
 
 
 @dataclass(frozen=True)
@@ -55,7 +57,7 @@ class AffineNet:
     Attributes:
         layers: (A_l, b_l) per hidden layer; A_l has n_in + sum of earlier widths columns.
         out: (A, b) of the output y = A [x, s_1, .., s_L] + b.
-        activation: a key of :data:`ACTIVATIONS`.
+        activation: a key of :data:`ACTIVATION_DERIVATIVES`.
     """
 
     layers: tuple
@@ -76,18 +78,18 @@ class AffineNet:
     @classmethod
     def from_residual_mlp(cls, net: ResidualMLP) -> AffineNet:
         """A SiLU ResidualMLP, h_l = h_0 + sum_{j<l} s_j with h_0 = W_in x + b_in, in float64."""
-        W_in, b_in = _np(net.inp.weight), _np(net.inp.bias)
+        W_in, b_in = float64(net.inp.weight), float64(net.inp.bias)
         layers = []
         for k, layer in enumerate(net.layers):
-            W, b = _np(layer.weight), _np(layer.bias)
+            W, b = float64(layer.weight), float64(layer.bias)
             layers.append((np.hstack([W @ W_in] + [W] * k), W @ b_in + b))
-        W_out, b_out = _np(net.out.weight), _np(net.out.bias)
+        W_out, b_out = float64(net.out.weight), float64(net.out.bias)
         out = (np.hstack([W_out @ W_in] + [W_out] * len(net.layers)), W_out @ b_in + b_out)
         return cls(tuple(layers), out, "silu")
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """y (B, n_out) of inputs x (B, n_in)."""
-        act = ACTIVATIONS[self.activation]
+        act = ACTIVATION_DERIVATIVES[self.activation]
         acts = x
         for A, b in self.layers:
             acts = np.concatenate([acts, act(acts @ A.T + b)[0]], -1)
@@ -96,7 +98,7 @@ class AffineNet:
 
     def linearize(self, x: np.ndarray) -> Linearization:
         """Values and Jacobians of a batch x (B, n_in), with what a Hessian needs later."""
-        act = ACTIVATIONS[self.activation]
+        act = ACTIVATION_DERIVATIVES[self.activation]
         B, n_in = x.shape
         acts = x  # (B, k): [x, s_1, ..] so far
         jac = np.tile(np.eye(n_in), (B, 1, 1))  # d acts / dx: (B, k, n_in)

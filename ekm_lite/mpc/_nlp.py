@@ -1,18 +1,19 @@
-"""The MPC program over lifted states, evaluated with its derivatives in numpy for IPOPT.
+"""The MPC program over lifted states, in numpy, for IPOPT (internal to ekm_lite.mpc).
 
 Variables w = [z_1 .. z_N, v_0 .. v_{N-1}] (lifted states, transformed controls), parameter
 z_0. With x_k = (z_k, v_k) the input of step k, ::
 
-    minimize    |S w + s(z_0)|^2  +  R sum_k |u_k|^2
+    minimize    |S w + s(z_0)|^2  +  r_u sum_k |u_k|^2
     subject to  z_{k+1} - g(x_k) = 0                          (the ICNN step)
                 -c_max <= u_k = (h^{-1}(x_k) - c) / a <= c_max  (extended models only)
 
-where the first term is the state cost (position and velocity, linear in the lifted states
-for both velocity choices), u_k the physical force (for a Convex Koopman model simply
-(v_k - c) / a, a box on v). Every nonlinear term touches one x_k, so the constraint Jacobian
-and the Lagrangian's Hessian are made of per-step blocks, computed for the whole horizon at
-once by :class:`~ekm_lite.mpc.derivatives.AffineNet`, plus the constant Hessian of the state
-cost. :func:`ipopt_solver` hands the program to CasADi's IPOPT interface through callbacks.
+where the first term is the state part of :class:`~ekm_lite.mpc.cost.TrackingCost` (its
+residuals are affine in the outputs C z_k + d, so in w, for both velocity sources) and u_k the
+physical force (for a Convex Koopman model simply (v_k - c) / a, a box on v). Every nonlinear
+term touches one x_k, so the constraint Jacobian and the Lagrangian's Hessian are made of
+per-step blocks, computed for the whole horizon at once by ``AffineNet``
+(``ekm_lite.mpc._derivatives``), plus the constant Hessian of the state cost.
+:func:`ipopt_solver` hands the program to CasADi's IPOPT interface through callbacks.
 """
 
 from __future__ import annotations
@@ -21,9 +22,9 @@ import functools
 
 import numpy as np
 
+from ekm_lite.mpc._derivatives import AffineNet
 from ekm_lite.mpc.base import casadi
-from ekm_lite.mpc.derivatives import AffineNet
-from ekm_lite.mpc.tasks import Q_V, Q_X, R_U
+from ekm_lite.mpc.cost import TrackingCost
 
 
 class LiftedProgram:
@@ -34,16 +35,14 @@ class LiftedProgram:
         decoder: the control map's decoder network (u_n = v + decoder(z, v)), or None for a
             Convex Koopman model (u_n = v).
         horizon: N.
-        C, d: rows of the lifted state giving (x, [v]) (see :func:`.output_map`).
-        target: the position to reach.
+        C, d: rows of the lifted state giving the outputs the cost reads (see
+            :func:`~ekm_lite.mpc.base.output_map`).
+        cost: the tracking cost.
         scale: (a, c) with normalized control = a u + c.
-        velocity: "head" (the second row of C) or "difference" ((x_k - x_{k-1}) / dt).
-        dt: the timestep (for ``velocity="difference"``).
     """
 
     def __init__(self, g: AffineNet, decoder: AffineNet | None, horizon: int, C: np.ndarray,
-                 d: np.ndarray, target: float, scale: tuple, velocity: str = "head",
-                 dt: float = 0.1):
+                 d: np.ndarray, cost: TrackingCost, scale: tuple):
         self.g, self.decoder, self.N = g, decoder, horizon
         N, n_z = horizon, C.shape[1]
         n_u = g.layers[0][0].shape[1] - n_z
@@ -51,19 +50,17 @@ class LiftedProgram:
         self.n_w = N * self.n_x
         self.n_g = N * n_z + (N * n_u if decoder is not None else 0)
         self.a, self.c = (np.asarray(t, float) for t in scale)
-        self._C, self._d, self._dt, self._velocity = C, d, dt, velocity
-        # the state cost's residuals S w + s(z_0): positions, then velocities
-        S = np.zeros((2 * N, self.n_w))
+        self.r_u = cost.r_u
+        # the state residuals P vec(Y) + base + D x_0 with Y_k = C z_k + d: S w + s(z_0)
+        P, base, D = cost.residual_map(N)
+        self._S = np.zeros((P.shape[0], self.n_w))
+        self._S[:, : N * n_z] = P @ np.kron(np.eye(N), C)
+        self._s_const = base + P @ np.tile(d, N)
+        n_pos = D.shape[1]
+        self._s_z0 = D @ C[:n_pos]  # the position now, x_0 = C z_0 + d, enters through D
+        self._s_const = self._s_const + D @ d[:n_pos]
+        self._C, self._d = C, d
         z_cols = np.arange(N * n_z).reshape(N, n_z)  # columns of z_1..z_N
-        for k in range(N):
-            S[k, z_cols[k]] = np.sqrt(Q_X) * C[0]
-            if velocity == "head":
-                S[N + k, z_cols[k]] = np.sqrt(Q_V) * C[1]
-            else:
-                S[N + k, z_cols[k]] = np.sqrt(Q_V) / dt * C[0]
-                if k:
-                    S[N + k, z_cols[k - 1]] -= np.sqrt(Q_V) / dt * C[0]
-        self._S, self._target = S, target
         # columns of x_k = (z_k, v_k) in w; z_0 is the parameter (-1)
         v_cols = N * n_z + np.arange(N * n_u).reshape(N, n_u)
         self._block_cols = np.hstack([np.vstack([np.full(n_z, -1), z_cols[:-1]]), v_cols])
@@ -108,23 +105,16 @@ class LiftedProgram:
         return at
 
     def _offset(self, z0: np.ndarray) -> np.ndarray:
-        N, C, d = self.N, self._C, self._d
-        s = np.zeros(2 * N)
-        s[:N] = np.sqrt(Q_X) * (d[0] - self._target)
-        if self._velocity == "head":
-            s[N:] = np.sqrt(Q_V) * d[1]
-        else:  # v_1 = (x_1 - x_0) / dt with x_0 = C z_0 + d from the history
-            s[N] = -np.sqrt(Q_V) / self._dt * (C[0] @ z0)
-        return s
+        return self._s_const + self._s_z0 @ z0
 
     def cost(self, w: np.ndarray, z0: np.ndarray) -> float:
         at = self._at(w, z0)
-        return float(at["r"] @ at["r"] + R_U * np.sum(at["U"] ** 2))
+        return float(at["r"] @ at["r"] + self.r_u * np.sum(at["U"] ** 2))
 
     def cost_gradient(self, w: np.ndarray, z0: np.ndarray) -> np.ndarray:
         at = self._linearized(w, z0)
         grad = 2 * self._S.T @ at["r"]
-        block = 2 * R_U * (at["U"][:, None, :] @ at["JU"])[:, 0]  # (N, n_x)
+        block = 2 * self.r_u * (at["U"][:, None, :] @ at["JU"])[:, 0]  # (N, n_x)
         valid = self._block_cols >= 0
         grad[self._block_cols[valid]] += block[valid]  # each column appears in one block
         return grad
@@ -190,10 +180,10 @@ class LiftedProgram:
         lam_gap = lam[: N * n_z].reshape(N, n_z)
         H = self.g.hessian(at["g_lin"], -lam_gap)  # gaps = z' - g(x)
         JU = at["JU"]
-        H = H + 2 * sigma * R_U * (JU.transpose(0, 2, 1) @ JU)
+        H = H + 2 * sigma * self.r_u * (JU.transpose(0, 2, 1) @ JU)
         if self.decoder is not None:  # curvature of the force: cost and bound multipliers
             mu = lam[N * n_z:].reshape(N, self.n_u)
-            weights = (2 * sigma * R_U * at["U"] + mu) / self.a
+            weights = (2 * sigma * self.r_u * at["U"] + mu) / self.a
             H = H + self.decoder.hessian(at["dec_lin"], weights)
         values = np.r_[H[self._h_mask], sigma * self._state_values]
         return _accumulate(values, self._hessian_index)
