@@ -117,7 +117,8 @@ def cmd_train(args) -> None:
                       cycle_weight=args.cycle_weight, bounds_weight=args.cycle_weight,
                       polish_steps=args.polish_steps, polish_weight=args.polish_weight,
                       consistency_weight=args.consistency_weight,
-                      consistency_steps=args.consistency_steps, eval_every=args.eval_every)
+                      consistency_steps=args.consistency_steps, eval_every=args.eval_every,
+                      average_decay=args.average_decay)
     checkpoint_dir = Path(args.checkpoint_dir or cache_dir() / "checkpoints")
     ckpt = checkpoint_dir / f"{system.name}_{args.model}.ckpt"
     command = "ekm-lite " + " ".join(shlex.quote(a) for a in args.argv)
@@ -192,6 +193,9 @@ def main(argv: list[str] | None = None) -> None:
                    help="weight of the latent consistency term (0: the paper's loss)")
     t.add_argument("--consistency-steps", type=int, default=0,
                    help="rollout steps in that term, drawn at random each step (0: all)")
+    t.add_argument("--average-decay", type=float, default=0.0,
+                   help="deliver an exponential moving average of the weights with this decay "
+                        "per step, e.g. 0.999 (0: the last weights)")
     t.add_argument("--init", default=None, metavar="CHECKPOINT",
                    help="start from the weights of this checkpoint (fine-tuning a converged run)")
     t.add_argument("--eval-every", type=int, default=0,

@@ -51,6 +51,11 @@ class TrainConfig:
         consistency_steps: how many of the k = 1..n enter that term, drawn at random each step
             (0: all of them; fewer costs fewer extra lifts).
         eval_every: steps between learning-curve evaluations (0: none); see :func:`train`.
+        average_decay: decay of an exponential moving average of the weights
+            (``torch.optim.swa_utils``), updated after every step (0: off). With it, the
+            learning curve, the returned model and the checkpoint's ``"averaged"`` weights are
+            the average: late in a run the weights jitter around a minimum, and the horizon
+            with them.
     """
 
     steps: int = 10_000
@@ -73,6 +78,7 @@ class TrainConfig:
     consistency_weight: float = 0.0
     consistency_steps: int = 0
     eval_every: int = 0
+    average_decay: float = 0.0
 
     @property
     def total_steps(self) -> int:
@@ -214,15 +220,27 @@ def objective(model: LiftedModel, batch, config: TrainConfig, step: int,
 
 def save_checkpoint(path: Path, model: LiftedModel, optimizer, step: int, train: TrainConfig,
                     generator: torch.Generator, log: list, extra: dict | None = None,
-                    wall_time: float | None = None) -> None:
-    """Everything needed to resume, written atomically."""
+                    wall_time: float | None = None, averaged=None) -> None:
+    """Everything needed to resume, written atomically.
+
+    ``averaged``: the run's ``AveragedModel`` (``TrainConfig.average_decay``), stored as
+    ``"averaged"`` (its weights, in the format of ``"model"``) and ``"averaged_state"``.
+    """
     state = {
         "kind": model.kind, "model_config": model.config.to_dict(), "train_config": asdict(train),
         "model": model.state_dict(), "optimizer": optimizer.state_dict(), "step": step,
         "generator": generator.get_state(), "log": log, "extra": extra or {},
         "wall_time": wall_time,
     }
+    if averaged is not None:
+        state["averaged"] = averaged.module.state_dict()
+        state["averaged_state"] = averaged.state_dict()
     atomic_write(Path(path), lambda tmp: torch.save(state, tmp))
+
+
+def delivered_weights(state: dict) -> dict:
+    """The weights a checkpoint's run delivers: the average where it kept one, else the model's."""
+    return state.get("averaged", state["model"])
 
 
 def control_box(data: TrajectorySet) -> tuple[np.ndarray, np.ndarray]:
@@ -253,7 +271,7 @@ def holds_model(state: dict, model: LiftedModel) -> bool:
 def build_from_checkpoint(state: dict) -> LiftedModel:
     """A model of the checkpoint's kind and config, with its weights
     (:func:`ekm_lite.models.model_from_state`)."""
-    return model_from_state(state["kind"], state["model_config"], state["model"])
+    return model_from_state(state["kind"], state["model_config"], delivered_weights(state))
 
 
 def _prepared(model: LiftedModel | str, data: TrajectorySet, model_config: str
@@ -279,7 +297,7 @@ def _load_init(model: LiftedModel, init: str | Path) -> dict:
     if not holds_model(first, model):
         raise ValueError(f"init checkpoint {init} holds another model ({first['kind']}, "
                          f"{first['model_config']})")
-    model.load_state_dict(first["model"])
+    model.load_state_dict(delivered_weights(first))
     return {"checkpoint": str(init), "step": first["step"], "wall_time": first.get("wall_time"),
             "command": first["extra"].get("command"), "train_config": first["train_config"]}
 
@@ -293,6 +311,7 @@ class _Run:
     log: list[dict] = field(default_factory=list)
     curve: list[dict] = field(default_factory=list)
     earlier: float | None = 0.0  # wall time of earlier runs (None: a checkpoint without it)
+    averaged_state: dict | None = None  # the weight average's state, where one was kept
 
 
 def _resume(checkpoint: str | Path, model: LiftedModel, optimizer, generator: torch.Generator,
@@ -306,7 +325,8 @@ def _resume(checkpoint: str | Path, model: LiftedModel, optimizer, generator: to
     optimizer.load_state_dict(state["optimizer"])
     generator.set_state(state["generator"])
     return _Run(extra={**state["extra"], **extra}, start=state["step"], log=state["log"],
-                curve=state["extra"].get("curve", []), earlier=state.get("wall_time"))
+                curve=state["extra"].get("curve", []), earlier=state.get("wall_time"),
+                averaged_state=state.get("averaged_state"))
 
 
 class _Clock:
@@ -353,6 +373,21 @@ def _evaluate(model: LiftedModel, evaluate, step: int, run: _Run, clock: _Clock)
         model.train()
     run.curve.append(point)
     run.extra["curve"] = run.curve
+
+
+def _averaged(model: LiftedModel, config: TrainConfig, run: _Run):
+    """The exponential moving average of the weights (None when ``average_decay`` is 0)."""
+    if not config.average_decay:
+        return None
+    if not 0 < config.average_decay < 1:
+        raise ValueError(f"average_decay must be in (0, 1), got {config.average_decay}")
+    from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+
+    averaged = AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(config.average_decay),
+                             use_buffers=True)
+    if run.averaged_state is not None:
+        averaged.load_state_dict(run.averaged_state)
+    return averaged
 
 
 def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | None = None,
@@ -405,13 +440,15 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
         run = _resume(checkpoint, model, optimizer, generator, config.device, run.extra)
     sampler = WindowSampler(data, model.config.history, config.rollout_end, config.device,
                             generator)
+    averaged = _averaged(model, config, run)
+    delivered = model if averaged is None else averaged.module  # what is evaluated, returned
     model.train()
     clock = _Clock(run.earlier)
     end = config.total_steps if stop_at is None else min(stop_at, config.total_steps)
 
     def save(step: int) -> None:
         save_checkpoint(checkpoint, model, optimizer, step, config, generator, run.log,
-                        run.extra, clock.elapsed())
+                        run.extra, clock.elapsed(), averaged)
 
     running: dict[str, float] = {}  # the terms summed since the last log entry
     bar = tqdm(range(run.start, end), initial=run.start, total=config.total_steps,
@@ -422,6 +459,8 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
         n = config.rollout_length(step)
         total, terms = objective(model, sampler.sample(config.batch, n), config, step, generator)
         _descend(model, optimizer, total, config.grad_clip, step)
+        if averaged is not None:
+            averaged.update_parameters(model)
         for key, value in terms.items():
             running[key] = running.get(key, 0.0) + value.item()
         if (step + 1) % config.log_every == 0 or step + 1 == config.total_steps:
@@ -432,17 +471,18 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
             running = {}
             bar.set_postfix({k: f"{v:.2e}" for k, v in entry.items() if k not in ("step",)})
         if config.eval_every and (step + 1) % config.eval_every == 0:
-            _evaluate(model, evaluate, step + 1, run, clock)
+            _evaluate(delivered, evaluate, step + 1, run, clock)
         if checkpoint is not None and config.checkpoint_every and \
                 (step + 1) % config.checkpoint_every == 0:
             save(step + 1)
     if end == config.total_steps:
-        _evaluate(model, evaluate, end, run, clock)
+        _evaluate(delivered, evaluate, end, run, clock)
     if checkpoint is not None:
         save(end)
     model.eval()
+    delivered.eval()
     wall_time = clock.elapsed()
-    return TrainResult(model=model, log=run.log, curve=run.curve,
+    return TrainResult(model=delivered, log=run.log, curve=run.curve,
                        wall_time=clock.this_run() if wall_time is None else wall_time,
                        wall_time_complete=wall_time is not None)
 

@@ -241,3 +241,26 @@ def test_control_map_errors_grid_one_control(tiny_model):
     assert max(control_map_errors(model, data, n=8, per_state=5).values()) == 0
     u = model.control_map.seen_u[0]
     torch.testing.assert_close(u[:, 0], torch.linspace(-1, 1, 5).repeat(8))
+
+
+@pytest.mark.parametrize("kind", ["convex", "extended"])
+def test_weight_average_is_what_a_run_delivers_and_resumes(data, tmp_path, tiny_model, kind):
+    def run(decay, name, stop_at=None):
+        return train(tiny_model(kind), data, quick(steps=6, average_decay=decay,
+                                                   checkpoint_every=2),
+                     checkpoint=tmp_path / name, progress=False, stop_at=stop_at)
+
+    def weights(model):
+        return torch.cat([p.detach().flatten() for p in model.parameters()])
+
+    averaged = run(0.5, "a.ckpt")
+    state = torch.load(tmp_path / "a.ckpt", weights_only=False)
+    last = build_from_checkpoint({**state, "averaged": state["model"]})
+    assert torch.equal(weights(build_from_checkpoint(state)), weights(averaged.model))
+    assert not torch.allclose(weights(averaged.model), weights(last))  # an average, not the last
+    run(0.5, "b.ckpt", stop_at=3)  # interrupted off a checkpoint boundary, then resumed
+    assert torch.equal(weights(run(0.5, "b.ckpt").model), weights(averaged.model))
+    nearly_last = run(1e-9, "c.ckpt")  # decay -> 0: the average is the last weights
+    torch.testing.assert_close(weights(nearly_last.model), weights(last), rtol=0, atol=1e-6)
+    with pytest.raises(ValueError, match="average_decay must be in"):
+        run(1.5, "d.ckpt")
