@@ -2,10 +2,18 @@
 
 Nothing in the core imports this module. In a live kernel the figure follows the controls; in
 the static book the controls render with their saved state and the figure shows the first window.
+
+The figure is a PNG in an ``ipywidgets.Image``, not plots captured in an ``Output`` widget: a
+headless executor (nbclient, under nbmake and jupyter-book) mimics a captured ``Output`` by
+sending its state back to the kernel on the shell socket while it waits on that socket for the
+cell's reply, and that send can swallow the wake-up of the reply (zmq's notification is
+edge-triggered), so the build sat idle for the whole cell timeout. An Image's state flows from
+the kernel only.
 """
 
 from __future__ import annotations
 
+import io
 from collections.abc import Mapping
 
 from ekm_lite.data import Windows
@@ -24,11 +32,12 @@ def prediction_explorer(predictors: Mapping[str, object], windows: Windows, eps:
         steps: how many predicted steps to draw.
 
     Returns:
-        The ``ipywidgets`` container; display it (it is the last value of a cell).
+        The ``ipywidgets`` container; display it (it is the last value of a cell). Its last
+        child is the figure, an ``ipywidgets.Image`` (PNG) redrawn when a control changes.
     """
     try:
         import ipywidgets as widgets
-        import matplotlib.pyplot as plt
+        from matplotlib.figure import Figure
     except ImportError as err:  # pragma: no cover - depends on the environment
         raise ImportError("the explorer needs ipywidgets and matplotlib: "
                           "pip install 'ekm_lite[plot]'") from err
@@ -42,22 +51,21 @@ def prediction_explorer(predictors: Mapping[str, object], windows: Windows, eps:
     index = widgets.IntSlider(value=0, min=0, max=len(windows) - 1, description="window")
     shown = widgets.SelectMultiple(options=list(predictors), value=tuple(predictors),
                                    description="models")
-    out = widgets.Output()
+    image = widgets.Image(format="png")
 
     def draw(*_):
-        out.clear_output(wait=True)
         k = index.value
-        with out:
-            fig, (ax_y, ax_u) = plt.subplots(2, 1, figsize=(9, 4.5), sharex=True,
-                                             gridspec_kw={"height_ratios": [3, 1]})
-            chosen = {f"{n} (horizon {horizons[n][k]})": predictions[n][k] for n in shown.value}
-            plot_prediction(ax_y, ax_u, truth[k], chosen, windows.u_future[k, :steps],
-                            y_past=windows.y_hist[k, :, 0], eps=eps)
-            ax_y.set_title(f"held-out window {k}")
-            plt.show()
+        fig = Figure(figsize=(9, 4.5))  # not pyplot: nothing is displayed or kept open
+        ax_y, ax_u = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [3, 1]})
+        chosen = {f"{n} (horizon {horizons[n][k]})": predictions[n][k] for n in shown.value}
+        plot_prediction(ax_y, ax_u, truth[k], chosen, windows.u_future[k, :steps],
+                        y_past=windows.y_hist[k, :, 0], eps=eps)
+        ax_y.set_title(f"held-out window {k}")
+        buffer = io.BytesIO()
+        fig.savefig(buffer, format="png", dpi=80, bbox_inches="tight")
+        image.value = buffer.getvalue()
 
     index.observe(draw, "value")
     shown.observe(draw, "value")
     draw()
-    return widgets.VBox([widgets.HBox([index, shown]), out])
-
+    return widgets.VBox([widgets.HBox([index, shown]), image])

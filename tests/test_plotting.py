@@ -31,7 +31,9 @@ def test_histogram_and_explorer():
 
     windows = heldout_windows(n_windows=20, horizon=30, max_history=2)
     box = prediction_explorer({"oracle": OracleDoubleWell(1e-2)}, windows, steps=30)
-    slider = box.children[0].children[0]
-    slider.value = 5  # redraws without error
-    assert slider.max == 19
-    plt.close("all")
+    slider, image = box.children[0].children[0], box.children[1]
+    first = image.value
+    assert first[:8] == b"\x89PNG\r\n\x1a\n"  # the figure, as a PNG
+    slider.value = 5  # redraws
+    assert slider.max == 19 and image.value != first
+    assert plt.get_fignums() == []  # no pyplot figure left open
