@@ -33,12 +33,15 @@ launch_buttons:
   thebe: false
 
 sphinx:
+  local_extensions:
+    bib_labels: _ext  # author-year labels in the bibliography
   config:
     # Jupyter Book's default extensions without sphinx_thebe: the book has no live-code
     # buttons, and thebe put an unused CDN URL (declared twice: a console error) on every page.
     extensions: [sphinx_togglebutton, sphinx_copybutton, myst_nb, jupyter_book, sphinx_comments,
                  sphinx_external_toc, sphinx.ext.intersphinx, sphinx_design, sphinx_book_theme,
                  sphinxcontrib.bibtex,
+                 bib_labels,  # book/_ext (local_extensions above): author-year labels
                  # the API reference (api.md), from the docstrings (Google style: napoleon)
                  sphinx.ext.autodoc, sphinx.ext.autosummary, sphinx.ext.napoleon]
     # Everything the pages load comes from the book itself: scripts/setup.sh puts these npm
@@ -53,6 +56,7 @@ sphinx:
       widgets-setup.js: {}
       html-manager/embed-amd.js: {}
     bibtex_reference_style: author_year
+    bibtex_default_style: author_year  # labels "Amos et al. 2017" (book/_ext/bib_labels.py)
     nb_render_markdown_format: gfm  # tables in Markdown outputs (horizon tables)
     html_show_copyright: false
     # pydata-sphinx-theme's template variable for the light/dark mode: unset, a first visit

@@ -22,7 +22,9 @@ if [ "$(cat "$stamp_py" 2>/dev/null)" != "$want_py" ]; then
   "$VENV/bin/python" -m pip install --quiet --upgrade pip
   # torch first and pinned: the CPU wheel. Everything else must then not pull another torch.
   "$VENV/bin/python" -m pip install --quiet "torch==${EKM_TORCH_VERSION:-2.13.0}"
-  "$VENV/bin/python" -m pip install --quiet -c requirements/constraints-cpu.txt -e ".[all]"
+  # PYTHONWARNINGS reaches the build backend: it silences setuptools' editable-install banner
+  PYTHONWARNINGS=ignore "$VENV/bin/python" -m pip install --quiet \
+    -c requirements/constraints-cpu.txt -e ".[all]"
   "$VENV/bin/python" -m ipykernel install --sys-prefix --name python3 >/dev/null
   echo "$want_py" > "$stamp_py"
 fi
@@ -31,7 +33,8 @@ fi
 VENDOR=book/_vendor
 npm_pkgs="mathjax@3.2.2 requirejs@2.3.8 @jupyter-widgets/html-manager@1.0.15"
 stamp_js="$VENDOR/.stamp"
-if [ "$(cat "$stamp_js" 2>/dev/null)" != "$npm_pkgs" ]; then
+layout_js="trimmed-1"  # bump when the files copied below change
+if [ "$(cat "$stamp_js" 2>/dev/null)" != "$npm_pkgs $layout_js" ]; then
   echo "setup: fetching the book's JavaScript from npm ($npm_pkgs)"
   tmp=$(mktemp -d)
   trap 'rm -rf "$tmp"' EXIT
@@ -39,10 +42,21 @@ if [ "$(cat "$stamp_js" 2>/dev/null)" != "$npm_pkgs" ]; then
   npm install --silent --no-audit --no-fund --ignore-scripts --prefix "$tmp" $npm_pkgs
   rm -rf "$VENDOR" "$VENDOR.tmp"
   mkdir -p "$VENDOR.tmp"
-  cp -r "$tmp/node_modules/mathjax/es5" "$VENDOR.tmp/mathjax"
+  # Only what the pages load: MathJax's tex-chtml component with its CHTML fonts, the TeX
+  # extensions it autoloads, and the menu's accessibility parts (loaded when a reader turns
+  # them on); the widget manager's AMD bundles and the web fonts browsers pick (woff2, woff).
+  # Left out: the other MathJax bundles and outputs, source maps, eot / ttf / svg fonts.
+  es5="$tmp/node_modules/mathjax/es5"
+  mkdir -p "$VENDOR.tmp/mathjax/input/tex" "$VENDOR.tmp/mathjax/output" "$VENDOR.tmp/html-manager"
+  cp "$es5/tex-chtml.js" "$tmp/node_modules/mathjax/LICENSE" "$VENDOR.tmp/mathjax/"
+  cp -r "$es5/output/chtml" "$VENDOR.tmp/mathjax/output/"
+  cp -r "$es5/input/tex/extensions" "$VENDOR.tmp/mathjax/input/tex/"
+  cp -r "$es5/a11y" "$es5/sre" "$es5/ui" "$es5/adaptors" "$VENDOR.tmp/mathjax/"
   cp "$tmp/node_modules/requirejs/require.js" "$VENDOR.tmp/require.js"
-  cp -r "$tmp/node_modules/@jupyter-widgets/html-manager/dist" "$VENDOR.tmp/html-manager"
-  echo "$npm_pkgs" > "$VENDOR.tmp/.stamp"
+  dist="$tmp/node_modules/@jupyter-widgets/html-manager/dist"
+  cp "$dist"/embed-amd.js "$dist"/libembed-amd.js "$dist"/*.LICENSE.txt "$dist"/*.woff2 \
+     "$dist"/*.woff "$VENDOR.tmp/html-manager/"
+  echo "$npm_pkgs $layout_js" > "$VENDOR.tmp/.stamp"
   mv "$VENDOR.tmp" "$VENDOR"
 fi
 

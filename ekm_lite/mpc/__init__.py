@@ -32,8 +32,9 @@ KINDS = ("nmpc", "koopman", "convex", "extended")
 DEFAULT_MODELS = {"koopman": ("double_well", "koopman"),
                   "convex": ("double_well_control", "convex"),
                   "extended": ("double_well_control", "extended")}
-#: (kind, solver) -> "module:class" of the controller :func:`make_controller` builds; the
-#: modules are imported on first use (their solvers are optional dependencies).
+#: The controller class :func:`make_controller` builds for each (kind, solver), given as
+#: ``"module:ClassName"``; the modules are imported on first use (their solvers are optional
+#: dependencies).
 CONTROLLERS = {("nmpc", "ipopt"): "ekm_lite.mpc.nmpc:NonlinearMPC",
                ("koopman", "qp"): "ekm_lite.mpc.linear:KoopmanMPC",
                ("convex", "ipopt"): "ekm_lite.mpc.convex:ConvexMPC",

@@ -3,11 +3,11 @@
 A controller is called with the history a real one would have, positions y_0..y_T (T + 1, 1)
 and past forces u_0..u_{T-1} (T, 1), and returns the next force as a float inside
 [-c_max, c_max]. :class:`Controller` owns everything around the optimization: the input
-checks, the thread limit, the state estimate (:meth:`~Controller.state`: the model's lift for a
+checks, the thread limit, the state estimate (:meth:`~ekm_lite.mpc.Controller.state`: the model's lift for a
 learned controller), the previous solution shifted by one step as the next warm start, the
 plan, and the fallback to the previous plan when a solve fails. A controller file holds only
-its own program: :meth:`~Controller.optimize` maps a state to a plan, or raises
-:class:`SolveError`. The cost it plans with is :attr:`Controller.cost`, a
+its own program: :meth:`~ekm_lite.mpc.Controller.optimize` maps a state to a plan, or raises
+:class:`SolveError`. The cost it plans with is ``Controller.cost``, a
 :class:`~ekm_lite.mpc.cost.TrackingCost` whose timestep is the controlled system's.
 """
 
@@ -69,8 +69,8 @@ class Controller:
     """Base class of the MPC controllers.
 
     Subclasses implement :meth:`optimize` (and :meth:`state`, unless they plan on a learned
-    model's lifted state, which :class:`LearnedController` provides); a controller too simple
-    for a plan may override :meth:`solve` instead.
+    model's lifted state, which :class:`~ekm_lite.mpc.base.LearnedController` provides); a
+    controller too simple for a plan may override :meth:`solve` instead.
 
     Args:
         target, c_max: the task.
@@ -136,7 +136,8 @@ class Controller:
         """The next force from checked (T + 1, 1) positions and (T, 1) forces; sets ``status``.
 
         Estimates the state, optimizes a plan from it and returns the plan's first force; if
-        :meth:`optimize` raises :class:`SolveError`, returns the previous plan's next force.
+        :meth:`optimize` raises :class:`~ekm_lite.mpc.base.SolveError`, returns the previous
+        plan's next force.
         """
         state = self.state(y_hist, u_hist)
         try:
@@ -156,7 +157,8 @@ class Controller:
         """A plan from ``state``: a dict with ``forces`` (N,) and whatever else it predicts.
 
         A plan may carry a ``status`` (default "solved") that says how it was reached.
-        Subclasses store what the next step should start from with :meth:`keep`.
+        Subclasses store what the next step should start from with
+        :meth:`~ekm_lite.mpc.Controller.keep`.
 
         Raises:
             SolveError: no usable plan.
@@ -186,7 +188,7 @@ class LearnedController(Controller):
     """A controller that plans on a learned model's lifted state.
 
     Args:
-        model: the trained model, of one of the class's :attr:`model_kinds`.
+        model: the trained model, of one of the class's ``model_kinds``.
         target, c_max, horizon, velocity, well: as for :class:`Controller`.
 
     Attributes:

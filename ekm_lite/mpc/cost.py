@@ -30,7 +30,8 @@ VELOCITIES = ("head", "difference")
 
 @dataclass(frozen=True)
 class TrackingCost:
-    """Bring positions to ``target`` at rest: ``q_x |x - target|^2 + q_v |v|^2 + r_u |u|^2``.
+    """Bring positions to ``target`` at rest: ``q_x |x - target|^2 + q_v |v|^2 + r_u |u|^2``
+    per step.
 
     Attributes:
         target: the target position, a float or (n,) for n positions.
@@ -78,7 +79,7 @@ class TrackingCost:
 
     @property
     def n_outputs(self) -> int:
-        """Outputs per step the cost reads: 2 n with the head's velocity, n without."""
+        """The number of outputs per step the cost reads (2 n with the head's velocity, else n)."""
         n = self.positions.shape[0]
         return 2 * n if self.velocity == "head" else n
 
@@ -126,7 +127,7 @@ class TrackingCost:
         return r
 
     def stage(self, Y: np.ndarray, forces: np.ndarray, x_now=None) -> np.ndarray:
-        """(N,) the cost of each step k = 0..N-1: r_u |u_k|^2 plus the state cost at k + 1.
+        """(N,) the cost of each step k = 0..N-1: ``r_u |u_k|^2`` plus the state cost at k + 1.
 
         Args:
             Y: (N, p) outputs at steps 1..N.
