@@ -320,3 +320,19 @@ def test_tracking_cost_difference_velocity_reads_the_position_now():
         cost.residuals(Y)
     with pytest.raises(ValueError, match="velocity must be one of"):
         TrackingCost(velocity="finite")
+
+
+@pytest.mark.parametrize("kind", ["convex", "extended"])
+def test_cold_start_is_the_cheapest_candidate_rollout(kind, small):
+    ctrl = make_controller(kind, 1.0, 1.0, model=small(kind), horizon=12)
+    program, (N, n_z, n_u) = ctrl._program, ctrl._sizes
+    z0 = ctrl.state(np.full((3, 1), -0.5), np.zeros((2, 1)))
+    w = ctrl._cold_start(z0)
+    assert np.abs(program.constraints(w, z0)[: N * n_z]).max() < 1e-4  # a model rollout
+    with torch.no_grad():  # the old cold start: the model under zero force
+        Z = ctrl.model.rollout_lifted(torch.as_tensor(z0[None], dtype=torch.float32),
+                                      torch.zeros(1, N, n_u))[0].double().numpy()
+    V = ctrl._encode(np.concatenate([z0[None], Z[:-1]]), np.zeros((N, n_u)))
+    assert program.cost(w, z0) <= program.cost(np.r_[Z.ravel(), V.ravel()], z0) + 1e-9
+    if kind == "convex":  # v is the force itself (an extended model's untrained map is not
+        assert np.abs(program.forces(w, z0)).max() <= 1.0 + 1e-9  # invertible: no bound)

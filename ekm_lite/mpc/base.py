@@ -3,11 +3,11 @@
 A controller is called with the history a real one would have, positions y_0..y_T (T + 1, 1)
 and past forces u_0..u_{T-1} (T, 1), and returns the next force as a float inside
 [-c_max, c_max]. :class:`Controller` owns everything around the optimization: the input
-checks, the thread limit, the state estimate (:meth:`~ekm_lite.mpc.Controller.state`: the model's lift for a
-learned controller), the previous solution shifted by one step as the next warm start, the
-plan, and the fallback to the previous plan when a solve fails. A controller file holds only
-its own program: :meth:`~ekm_lite.mpc.Controller.optimize` maps a state to a plan, or raises
-:class:`SolveError`. The cost it plans with is ``Controller.cost``, a
+checks, the thread limit, the state estimate (:meth:`~ekm_lite.mpc.Controller.state`: the
+model's lift for a learned controller), the previous solution shifted by one step as the next
+warm start, the plan, and the fallback to the previous plan when a solve fails. A controller
+file holds only its own program: :meth:`~ekm_lite.mpc.Controller.optimize` maps a state to a
+plan, or raises :class:`SolveError`. The cost it plans with is ``Controller.cost``, a
 :class:`~ekm_lite.mpc.cost.TrackingCost` whose timestep is the controlled system's.
 """
 

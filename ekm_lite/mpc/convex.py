@@ -112,18 +112,39 @@ class ConvexMPC(LearnedController):
 
     def _initial(self, z0: np.ndarray) -> tuple[np.ndarray, str]:
         """The starting point of IPOPT and which solver runs: warm (the shifted previous
-        solution) or cold (the model rolled out under zero force)."""
-        N, n_z, n_u = self._sizes
+        solution) or cold (:meth:`_cold_start`)."""
         shifted = self.warm_start()
         if shifted is not None:
             Z, V = shifted
             return np.r_[Z.ravel(), V.ravel()], "warm"
+        return self._cold_start(z0), "cold"
+
+    def _cold_start(self, z0: np.ndarray) -> np.ndarray:
+        """Without a previous plan: the cheapest of a few force sequences rolled out through
+        the model, under the program's own cost. The candidates are rest, a full push either
+        way, and a full push that switches sign once, every 5 steps (a swing); all controls
+        move together. From rest at -1 this cut IPOPT's first solve on task A from 115 to 20
+        iterations (convex model) and from 61 to 16 (extended)."""
+        N, n_z, n_u = self._sizes
+        patterns = [np.zeros(N), np.full(N, self.c_max), np.full(N, -self.c_max)]
+        for k in range(5, N, 5):
+            for sign in (1.0, -1.0):
+                swing = np.full(N, sign * self.c_max)
+                swing[k:] = -sign * self.c_max
+                patterns.append(swing)
+        U = np.repeat(np.stack(patterns)[:, :, None], n_u, 2)  # (P, N, n_u) physical forces
         with torch.no_grad():
-            u = torch.zeros(1, N, n_u)
-            Z = self.model.rollout_lifted(torch.as_tensor(z0[None], dtype=torch.float32),
-                                          u)[0].double().numpy()
-        V = self._encode(np.concatenate([z0[None], Z[:-1]]), np.zeros((N, n_u)))
-        return np.r_[Z.ravel(), V.ravel()], "cold"
+            Z = self.model.rollout_lifted(
+                torch.as_tensor(np.repeat(z0[None], len(U), 0), dtype=torch.float32),
+                torch.as_tensor(U, dtype=torch.float32)).double().numpy()  # (P, N, n_z)
+        best, best_cost = None, np.inf
+        for Z_p, U_p in zip(Z, U, strict=True):
+            V_p = self._encode(np.concatenate([z0[None], Z_p[:-1]]), U_p)
+            w = np.r_[Z_p.ravel(), V_p.ravel()]
+            cost = self._program.cost(w, z0) if np.all(np.isfinite(w)) else np.inf
+            if best is None or cost < best_cost:
+                best, best_cost = w, cost
+        return best
 
     def optimize(self, z0: np.ndarray) -> dict:
         N, n_z, n_u = self._sizes
