@@ -140,3 +140,45 @@ def test_upright_chains_drops_whole_runs_that_tipped():
     data = TrajectorySet(y, np.zeros((3, 4, 12), np.float32), y[..., :1], ("com_height",))
     kept = upright_chains(data)
     assert kept.y.shape[0] == 2 and kept.params["dropped_chains"] == [1]
+
+
+def test_oracle_at_delta_zero_is_the_straight_run_bit_for_bit():
+    from ekm_lite.baselines import OracleQuadruped
+    from ekm_lite.evaluate import WINDOWS_PER_CHAIN, predict_windows
+
+    sim = Quadruped(deterministic_pairs=True)
+    T, n = 2, 12
+    windows = sim.ceiling_windows(n_windows=3, horizon=n, max_history=T)
+    span = T + n + 1
+    straight = sim.dataset_chain(0, n_steps=WINDOWS_PER_CHAIN * span, n_chains=1, seed=1)
+    starts = np.arange(3) * span + T + 1  # the first predicted step of each window
+    truth = straight.com[starts[:, None] + np.arange(n)]  # (3, n) float64, no state saved
+    assert np.array_equal(windows.y_hist, straight.y[(starts - T - 1)[:, None] + np.arange(T + 1)])
+    exact = predict_windows(OracleQuadruped(windows, delta=0.0), windows)
+    assert exact.shape == (3, n, 1) and np.array_equal(exact[..., 0], truth)
+    off = predict_windows(OracleQuadruped(windows, delta=1e-2), windows)
+    assert not np.array_equal(off, exact) and np.abs(off - exact).max() < 0.2
+    again = predict_windows(OracleQuadruped(windows, delta=1e-2), windows.subset([2, 0]))
+    assert np.array_equal(again, off[[2, 0]])  # a window's offsets do not depend on the batch
+
+
+def test_oracle_and_ceiling_windows_reject_bad_input():
+    from ekm_lite.baselines import OracleQuadruped
+    from ekm_lite.data import Windows
+
+    with pytest.raises(ValueError, match="deterministic_pairs"):
+        Quadruped().ceiling_windows(n_windows=1, horizon=2)
+    with pytest.raises(ValueError, match="seed 0"):
+        Quadruped(deterministic_pairs=True).ceiling_windows(n_windows=1, horizon=2, seed=0)
+    windows = Quadruped(deterministic_pairs=True).ceiling_windows(1, horizon=2, max_history=1)
+    with pytest.raises(ValueError, match="delta"):
+        OracleQuadruped(windows, delta=-1e-3)
+    plain = Windows(windows.y_hist, windows.u_hist, windows.u_future, windows.head)
+    with pytest.raises(TypeError, match="saved simulator states"):
+        OracleQuadruped(plain)
+    stranger = windows.y_hist[:, -1:].copy()
+    stranger[..., 0] += 0.01
+    with pytest.raises(ValueError, match="matches no saved state"):
+        OracleQuadruped(windows).predict(stranger, windows.u_hist[:, :0], windows.u_future)
+    with pytest.raises(ValueError, match="restore"):
+        windows.system.simulate_from(b"not a bullet file", np.zeros((2, 12)))

@@ -20,7 +20,9 @@ import io
 import multiprocessing
 import os
 import sys
+import tempfile
 import warnings
+from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -31,10 +33,12 @@ from tqdm import tqdm
 from ekm_lite._checks import as_float_array, check_bounds
 from ekm_lite.data import (
     TrajectorySet,
+    Windows,
     atomic_write,
     cache_dir,
     cache_key,
     cached,
+    make_windows,
     readable_npz,
 )
 
@@ -104,6 +108,30 @@ class Trajectory:
 
 
 @dataclass(frozen=True)
+class SavedWindows(Windows):
+    """Held-out windows with the simulator's state saved at each window's last observation.
+
+    Made by :meth:`Quadruped.ceiling_windows`; the perturbation oracle
+    (:class:`ekm_lite.baselines.OracleQuadruped`) restarts the simulator from these states.
+
+    Attributes:
+        states: B ``.bullet`` files as bytes, the state right after observing y_T.
+        tipped: (B, T+n+1) True where the run is upside down, over each window's steps.
+        system: the simulator that saved the states (restore them into the same one).
+    """
+
+    states: tuple[bytes, ...] = ()
+    tipped: np.ndarray | None = None
+    system: Quadruped | None = None
+
+    def subset(self, index) -> SavedWindows:
+        """The windows selected by ``index`` (a slice, integer array or boolean mask)."""
+        picked = np.arange(len(self))[index]
+        return SavedWindows(self.y_hist[index], self.u_hist[index], self.u_future[index],
+                            self.head[index], tuple(self.states[i] for i in np.atleast_1d(picked)),
+                            None if self.tipped is None else self.tipped[index], self.system)
+
+@dataclass(frozen=True)
 class Quadruped:
     """Vision 60 in PyBullet (DIRECT mode, a plane, gravity) with a widened base.
 
@@ -120,6 +148,10 @@ class Quadruped:
         joint_speed: velocity target of a hip or knee at ``|u| = 1`` (the URDF allows 30 rad/s,
             which makes the robot jump).
         burn_in: random-control steps after the reset before a trajectory starts.
+        deterministic_pairs: let PyBullet sort its overlapping pairs each step
+            (``deterministicOverlappingPairs``). Only then does a state restored from a
+            ``.bullet`` file continue bit for bit (:meth:`ceiling_windows` needs it); off by
+            default because the shipped data and models were simulated without it.
 
     Example:
         >>> sim = Quadruped()
@@ -133,6 +165,7 @@ class Quadruped:
     body_size: tuple[float, float, float] | None = (2.0, 2.0, 0.19)
     joint_speed: float = 10.0
     burn_in: int = 50
+    deterministic_pairs: bool = False
 
     n_u = 12
     observation_names = OBSERVATIONS
@@ -147,7 +180,10 @@ class Quadruped:
 
     def params(self) -> dict:
         """Everything that shapes a trajectory (cache keys, cards)."""
-        return {"system": "quadruped", **asdict(self), "version": 1}
+        fields = asdict(self)
+        if not self.deterministic_pairs:  # keeps the cache keys of data made before the field
+            del fields["deterministic_pairs"]
+        return {"system": "quadruped", **fields, "version": 1}
 
     # ------------------------------------------------------------------ the robot
     def urdf(self) -> Path:
@@ -182,6 +218,8 @@ class Quadruped:
         pybullet, pybullet_data, bullet_client = _pybullet()
         with _silent_stdout():
             client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        if self.deterministic_pairs:
+            client.setPhysicsEngineParameter(deterministicOverlappingPairs=1)
         client.setAdditionalSearchPath(pybullet_data.getDataPath())
         client.setGravity(0, 0, -9.81)
         client.setTimeStep(self.dt / self.substeps)
@@ -245,6 +283,39 @@ class Quadruped:
         rng = np.random.default_rng(seed)
         burn = rng.uniform(-1, 1, (self.burn_in, self.n_u))
         return self._run(burn, rng.uniform(-1, 1, (n_steps, self.n_u)))
+
+    def simulate_from(self, state: bytes, controls, joint_offsets=None) -> Trajectory:
+        """Run controls (n_steps, 12) from a saved state, its 12 joint angles shifted first.
+
+        PyBullet restores the state from a ``.bullet`` file (``saveBullet`` and
+        ``restoreState(fileName=...)``, through a temporary file) into a fresh client of this
+        simulator (an in-memory ``saveState`` lives only as long as its client). With no
+        offsets and ``deterministic_pairs`` on, every observation after the first is bit for
+        bit the run that saved the state; with it off, they can part from the first step.
+
+        Args:
+            state: the bytes of a ``.bullet`` file saved by this simulator, for example
+                ``ceiling_windows(...).states[i]``.
+            controls: (n_steps, 12) controls in [-1, 1], held for ``dt`` each.
+            joint_offsets: (12,) radians added to the actuated joint angles (in the order of
+                ``ACTUATED``; velocities kept), or None.
+
+        Returns:
+            A :class:`Trajectory` of n_steps + 1 states, the restored one first. Its first
+            COM height is of the restored links; after a step, PyBullet reports the links where
+            its last physics substep found them (1/240 s earlier), as in every straight run.
+
+        Raises:
+            ValueError: bad controls or offsets, or bytes PyBullet cannot restore.
+        """
+        u = as_float_array("controls", controls, 2, self.n_u)
+        check_bounds("controls", u, -1.0, 1.0,
+                     context=" (the quadruped's controls are scaled to [-1, 1])")
+        if not isinstance(state, bytes) or not state:
+            raise ValueError(f"state must be the bytes of a .bullet file, got {type(state)}")
+        offsets = None if joint_offsets is None else as_float_array(
+            "joint_offsets", joint_offsets, 1, self.n_u)
+        return self._session(u, state=state, offsets=offsets)[0]
 
     def dataset(self, n_steps: int = 500_000, n_chains: int = 50, seed: int = 0,
                 workers: int = 2, cache: bool = True, progress: bool = True) -> TrajectorySet:
@@ -312,29 +383,106 @@ class Quadruped:
         return _chain(self, np.random.SeedSequence(seed).spawn(n_chains)[index],
                       n_steps // n_chains)
 
+    def ceiling_windows(self, n_windows: int = 20, horizon: int = 120, max_history: int = 8,
+                        seed: int = 1) -> SavedWindows:
+        """Held-out windows that carry the simulator state at each window's last observation.
+
+        Laid out as :func:`ekm_lite.evaluate.quadruped_windows` lays out its windows (the
+        first ``n_windows`` when that is not a multiple of 20): chain k of 20 windows is the
+        k-th chain of this simulator's ``dataset(..., seed=seed)``, simulated again here, in
+        this process, saving the state after observing y_T of each window. The simulator must
+        sort its overlapping pairs, so the windows are not those of ``Quadruped()`` itself.
+        Cost: ``n_windows * (max_history + horizon + 1)`` steps plus one burn-in per chain
+        (about 400 steps/s on one core).
+
+        Raises:
+            ValueError: n_windows < 1, horizon < 1, max_history < 0, seed 0 (the training
+                data's seed), or ``deterministic_pairs`` off (the states would not restore
+                bit for bit).
+
+        Example:
+            >>> sim = Quadruped(deterministic_pairs=True)
+            >>> windows = sim.ceiling_windows(n_windows=2, horizon=3, max_history=1)
+            >>> windows.y_hist.shape, windows.head.shape, len(windows.states)
+            ((2, 2, 35), (2, 3, 1), 2)
+        """
+        from ekm_lite.evaluate import WINDOWS_PER_CHAIN
+
+        if n_windows < 1 or horizon < 1 or max_history < 0:
+            raise ValueError(f"need n_windows >= 1, horizon >= 1 and max_history >= 0, got "
+                             f"{n_windows}, {horizon}, {max_history}")
+        if seed == 0:
+            raise ValueError("seed 0 generates the training data; held-out windows need "
+                             "another seed")
+        if not self.deterministic_pairs:
+            raise ValueError("saved states continue bit for bit only when PyBullet sorts its "
+                             "overlapping pairs: use Quadruped(deterministic_pairs=True, ...)")
+        span = max_history + horizon + 1  # observations a window holds; also the stride
+        n_chains = -(-n_windows // WINDOWS_PER_CHAIN)
+        parts = []
+        for k, child in enumerate(np.random.SeedSequence(seed).spawn(n_chains)):
+            count = min(WINDOWS_PER_CHAIN, n_windows - k * WINDOWS_PER_CHAIN)
+            rng = np.random.default_rng(child)  # the draws of _chain, cut to `count` windows
+            burn = rng.uniform(-1, 1, (self.burn_in, self.n_u))
+            u = rng.uniform(-1, 1, (WINDOWS_PER_CHAIN * span, self.n_u))[: count * span]
+            saves = [i * span + max_history for i in range(count)]
+            traj, states = self._session(u, burn=burn, save_at=saves)
+            data = TrajectorySet(traj.y[None], traj.u[None],
+                                 traj.com[None, :, None].astype(np.float32), ("com_height",))
+            w = make_windows(data, max_history, horizon)
+            tipped = traj.tipped[np.arange(count)[:, None] * span + np.arange(span)]  # (W, span)
+            parts.append((w, states, tipped))
+        return SavedWindows(
+            y_hist=np.concatenate([w.y_hist for w, _, _ in parts]),
+            u_hist=np.concatenate([w.u_hist for w, _, _ in parts]),
+            u_future=np.concatenate([w.u_future for w, _, _ in parts]),
+            head=np.concatenate([w.head for w, _, _ in parts]),
+            states=tuple(s for _, states, _ in parts for s in states),
+            tipped=np.concatenate([t for _, _, t in parts]),
+            system=self)
+
     def _run(self, burn: np.ndarray, u: np.ndarray, frames: int = 0,
              frame_size: tuple[int, int] = (320, 240)) -> Trajectory:
-        u = u.astype(np.float32)  # the stored controls are exactly the applied ones
+        return self._session(u, burn=burn, frames=frames, frame_size=frame_size)[0]
+
+    def _session(self, u: np.ndarray, burn: np.ndarray | None = None, state: bytes | None = None,
+                 offsets: np.ndarray | None = None, save_at: Sequence[int] = (), frames: int = 0,
+                 frame_size: tuple[int, int] = (320, 240)) -> tuple[Trajectory, list[bytes]]:
+        """One client: run ``burn`` (or restore ``state``), offset the joints, then observe and
+        step each control; the state is saved (``.bullet`` bytes) after observing each step in
+        ``save_at``."""
+        u, saves = u.astype(np.float32), set(save_at)  # stored controls = the applied ones
         client, robot, masses = self.connect()
         try:
-            for control in burn:
-                self._step(client, robot, control)
-            ys, coms, tips, images = [], [], [], []
-            for k in range(len(u) + 1):
-                y, com, tip = self._observe(client, robot, masses)
-                ys.append(y)
-                coms.append(com)
-                tips.append(tip)
-                if frames and k % frames == 0:
-                    images.append(_render(client, robot, frame_size))
-                if k == len(u):
-                    break
-                self._step(client, robot, u[k].astype(np.float64))
+            with tempfile.TemporaryDirectory(prefix="ekm-lite-bullet-") as tmp:
+                path = str(Path(tmp) / "state.bullet")
+                if state is not None:
+                    Path(path).write_bytes(state)
+                    _restore(client, path)
+                for control in [] if burn is None else burn:
+                    self._step(client, robot, control)
+                if offsets is not None:
+                    for j, offset in zip(ACTUATED, offsets, strict=True):
+                        q, dq = client.getJointState(robot, j)[:2]
+                        client.resetJointState(robot, j, q + offset, dq)
+                ys, coms, tips, images, states = [], [], [], [], []
+                for k in range(len(u) + 1):
+                    y, com, tip = self._observe(client, robot, masses)
+                    ys.append(y)
+                    coms.append(com)
+                    tips.append(tip)
+                    if frames and k % frames == 0:
+                        images.append(_render(client, robot, frame_size))
+                    if k in saves:
+                        client.saveBullet(path)
+                        states.append(Path(path).read_bytes())
+                    if k == len(u):
+                        break
+                    self._step(client, robot, u[k].astype(np.float64))
         finally:
             client.disconnect()
         return Trajectory(np.stack(ys), u, np.array(coms), np.array(tips),
-                          images if frames else None)
-
+                          images if frames else None), states
 
 def upright_chains(data: TrajectorySet) -> TrajectorySet:
     """The chains of a quadruped dataset in which the body never turns past vertical.
@@ -355,6 +503,17 @@ def _chain(sim: Quadruped, seed: np.random.SeedSequence, length: int) -> Traject
     return sim._run(rng.uniform(-1, 1, (sim.burn_in, sim.n_u)),
                     rng.uniform(-1, 1, (length, sim.n_u)))
 
+
+
+def _restore(client, path: str) -> None:
+    """Restore a ``.bullet`` file into ``client``, or raise a ValueError."""
+    pybullet, _, _ = _pybullet()
+    try:
+        with _silent_stdout():
+            client.restoreState(fileName=path)
+    except pybullet.error as err:
+        raise ValueError("PyBullet could not restore the saved state (not a .bullet file of "
+                         "this simulator?)") from err
 
 def _write_chain(sim: Quadruped, seed: np.random.SeedSequence, length: int, path: Path) -> None:
     """One chain of the dataset, written atomically (runs in a worker process)."""
