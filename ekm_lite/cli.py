@@ -141,17 +141,34 @@ def cmd_train(args) -> None:
         "torch": torch.__version__, "final_losses": result.log[-1],
         "learning_curve": result.curve,
     }
-    first = torch.load(ckpt, map_location="cpu", weights_only=False)["extra"].get("init")
-    if first:  # a fine-tuned model: the card tells both stages
-        info["init"] = first
-        if first.get("wall_time") is not None:
-            info["wall_time_total_s"] = round(result.wall_time + first["wall_time"], 1)
+    stages = earlier_stages(ckpt)
+    if stages:  # a fine-tuned model: the card tells every stage before this one
+        info["init"] = stages[0]
+        info["earlier_stages"] = stages
+        if all(stage.get("wall_time") is not None for stage in stages):
+            info["wall_time_total_s"] = round(
+                result.wall_time + sum(stage["wall_time"] for stage in stages), 1)
     shipped = as_stored(result.model.cpu())
     info.update(measure(shipped, system, data))  # horizons of the stored (float16) weights
     export(shipped, path, info)
     medians = ", ".join(f"{info[f'stats_eps{e:g}']['median']:.0f} (eps {e:g})"
                         for e in system.eps)
     print(f"exported {path}: median horizon {medians}")
+
+
+def earlier_stages(checkpoint: Path) -> list[dict]:
+    """The runs a fine-tuned checkpoint started from, latest first (``extra["init"]``, then
+    the init of that checkpoint, while its file is there): command, steps, wall time each."""
+    stages, seen = [], set()
+    init = torch.load(checkpoint, map_location="cpu", weights_only=False)["extra"].get("init")
+    while init and init["checkpoint"] not in seen:
+        seen.add(init["checkpoint"])
+        stages.append(init)
+        path = Path(init["checkpoint"])
+        if not path.exists():
+            break
+        init = torch.load(path, map_location="cpu", weights_only=False)["extra"].get("init")
+    return stages
 
 
 def cmd_data(args) -> None:
