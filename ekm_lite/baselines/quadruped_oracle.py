@@ -25,7 +25,8 @@ class OracleQuadruped:
     on the batch. Cost: one simulated step per predicted step (about 400 steps/s on one core).
 
     Args:
-        windows: windows with saved states, from :meth:`Quadruped.ceiling_windows`.
+        windows: windows with saved states, from
+            :meth:`~ekm_lite.systems.Quadruped.ceiling_windows`.
         delta: radians added to each actuated joint angle, with a random sign (0: the run).
         seed: seed of the signs.
 

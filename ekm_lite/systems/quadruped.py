@@ -111,7 +111,7 @@ class Trajectory:
 class SavedWindows(Windows):
     """Held-out windows with the simulator's state saved at each window's last observation.
 
-    Made by :meth:`Quadruped.ceiling_windows`; the perturbation oracle
+    Made by :meth:`~ekm_lite.systems.Quadruped.ceiling_windows`; the perturbation oracle
     (:class:`ekm_lite.baselines.OracleQuadruped`) restarts the simulator from these states.
 
     Attributes:
