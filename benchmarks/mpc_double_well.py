@@ -14,16 +14,11 @@ to one BLAS / torch thread while it solves (``ekm_lite.mpc.limit_threads``).
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
-import shlex
-import sys
 from pathlib import Path
 
 import numpy as np
+from _record import store
 
-from ekm_lite.data import atomic_write
 from ekm_lite.mpc import KINDS, TASKS, make_controller, run_closed_loop
 from ekm_lite.tables import cell
 
@@ -76,9 +71,7 @@ def main() -> None:
                   f"{row['ms_median']:.1f} / {row['ms_p95']:.1f} / {row['ms_max']:.0f} | "
                   f"{result.clipped} | {ctrl.fallbacks} | {row['unconverged']} |", flush=True)
     if args.json:
-        record = {"rows": rows, "command": "python " + " ".join(map(shlex.quote, sys.argv)),
-                  "hardware": f"{platform.machine()}, {os.cpu_count()} cores"}
-        atomic_write(args.json, lambda tmp: tmp.write_text(json.dumps(record, indent=1)))
+        store(args.json, {"rows": rows})
 
 
 if __name__ == "__main__":

@@ -21,20 +21,15 @@ speed. With ``--json`` the rows and the command are stored (atomically).
 from __future__ import annotations
 
 import argparse
-import json
 import multiprocessing
-import os
-import platform
-import shlex
-import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
+from _record import store
 
 from ekm_lite.baselines import HoldLast, OracleQuadruped
-from ekm_lite.data import atomic_write
 from ekm_lite.evaluate import predict_windows
 from ekm_lite.metrics import horizon_stats, valid_horizon
 from ekm_lite.systems import Quadruped
@@ -107,11 +102,7 @@ def main() -> None:
     print(f"# quadruped ceiling: true simulator from the saved state, joints off by delta; "
           f"{args.windows} windows of {args.horizon} steps (seed {args.seed})\n\n{text}")
     if args.json:
-        record = {"rows": rows, "table": text,
-                  "command": "python " + " ".join(shlex.quote(a) for a in sys.argv),
-                  "hardware": f"{platform.machine()}, {os.cpu_count()} cores, "
-                              f"{args.workers} worker processes"}
-        atomic_write(args.json, lambda tmp: tmp.write_text(json.dumps(record, indent=1)))
+        store(args.json, {"rows": rows, "table": text}, workers=args.workers)
 
 
 if __name__ == "__main__":

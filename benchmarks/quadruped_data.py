@@ -15,20 +15,16 @@ With ``--json`` the tip-over table is also stored (atomically) for the book to s
 from __future__ import annotations
 
 import argparse
-import json
 import multiprocessing
 import os
-import platform
-import shlex
-import sys
 import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
+from _record import store
 
-from ekm_lite.data import atomic_write
 from ekm_lite.systems import Quadruped
 
 BODIES = {
@@ -96,11 +92,7 @@ def main() -> None:
                              f"{100 * down:.1f}% | {lo:.2f}-{hi:.2f} | {com.max():.2f} |")
                 print(lines[-1], flush=True)
     if args.json:
-        record = {"table": "\n".join(lines),
-                  "command": "python " + " ".join(shlex.quote(a) for a in sys.argv),
-                  "hardware": f"{platform.machine()}, {os.cpu_count()} cores, "
-                              f"{args.workers} worker processes"}
-        atomic_write(args.json, lambda tmp: tmp.write_text(json.dumps(record, indent=1)))
+        store(args.json, {"table": "\n".join(lines)}, workers=args.workers)
 
 
 if __name__ == "__main__":
