@@ -55,10 +55,9 @@ class LiftedProgram:
         P, base, D = cost.residual_map(N)
         self._S = np.zeros((P.shape[0], self.n_w))
         self._S[:, : N * n_z] = P @ np.kron(np.eye(N), C)
-        self._s_const = base + P @ np.tile(d, N)
-        n_pos = D.shape[1]
-        self._s_z0 = D @ C[:n_pos]  # the position now, x_0 = C z_0 + d, enters through D
-        self._s_const = self._s_const + D @ d[:n_pos]
+        n_pos = D.shape[1]  # the position now, x_0 = C z_0 + d, enters through D
+        self._s_const = base + P @ np.tile(d, N) + D @ d[:n_pos]
+        self._s_z0 = D @ C[:n_pos]
         self._C, self._d = C, d
         z_cols = np.arange(N * n_z).reshape(N, n_z)  # columns of z_1..z_N
         # columns of x_k = (z_k, v_k) in w; z_0 is the parameter (-1)

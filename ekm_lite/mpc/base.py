@@ -21,7 +21,7 @@ import torch
 
 from ekm_lite._checks import as_float_array, optional_import
 from ekm_lite.models.base import LiftedModel
-from ekm_lite.mpc.cost import TrackingCost
+from ekm_lite.mpc.cost import VELOCITIES, TrackingCost
 from ekm_lite.systems.double_well import DoubleWell
 
 
@@ -245,8 +245,8 @@ def output_map(model: LiftedModel, velocity: str) -> tuple[np.ndarray, np.ndarra
         ValueError: an unknown velocity source, or a head without the quantities it needs.
     """
     names = model.config.head
-    if velocity not in ("head", "difference"):
-        raise ValueError(f"velocity must be 'head' or 'difference', got {velocity!r}")
+    if velocity not in VELOCITIES:
+        raise ValueError(f"velocity must be one of {VELOCITIES}, got {velocity!r}")
     if "x" not in names:
         raise ValueError(f"the model's head {names} has no position x to track")
     if velocity == "head" and "v" not in names:
