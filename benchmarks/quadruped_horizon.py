@@ -2,6 +2,7 @@
 
     python benchmarks/quadruped_horizon.py
     python benchmarks/quadruped_horizon.py --oracle   # with the ceiling rows (~6 more minutes)
+    python benchmarks/quadruped_horizon.py --oracle --json book/data/quadruped_horizon.json
 
 Prints a markdown table (median / mean / quartiles at 1, 2 and 5 cm, over 400 non-overlapping
 held-out windows of 120 steps from data seed 1; training data is seed 0): hold the last height,
@@ -12,7 +13,8 @@ With ``--oracle`` the table starts with the ceiling (``OracleQuadruped``: the tr
 from each window's saved state, joint angles off by 1e-4 and 1e-2 rad), and every row is scored
 on ``Quadruped(deterministic_pairs=True).ceiling_windows``: windows laid out as the cards' ones
 but simulated with sorted contact pairs, so not the cards' windows. Simulating them and the
-oracle takes about 150,000 steps, about 6 minutes on one core.
+oracle takes about 150,000 steps, about 6 minutes on one core. With ``--json`` the table, the
+rows' statistics and the command are stored (atomically) for chapter 6.
 """
 
 from __future__ import annotations
@@ -20,8 +22,10 @@ from __future__ import annotations
 import argparse
 import platform
 import time
+from pathlib import Path
 
 import torch
+from _record import store
 
 from ekm_lite.baselines import EDMDc, HoldLast, Identity, OracleQuadruped, TimeDelay
 from ekm_lite.cli import SYSTEMS
@@ -40,6 +44,7 @@ def main() -> None:
     parser.add_argument("--windows", type=int, default=400)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--oracle", action="store_true", help="add the ceiling rows")
+    parser.add_argument("--json", type=Path, help="also store the table and the command here")
     args = parser.parse_args()
 
     torch.set_num_threads(2)
@@ -69,11 +74,16 @@ def main() -> None:
     kind = "ceiling windows, sorted contact pairs" if args.oracle else "seed 1"
     print(f"# quadruped COM-height valid horizon (eps in meters), {len(windows)} held-out "
           f"windows of {windows.head.shape[1]} steps ({kind})\n")
-    print(format_table(table))
+    text = format_table(table)
+    print(text)
     print("\n" + markdown_table(["fitted predictor", "fit time (s)"],
                                  [[name, f"{s:.1f}"] for name, s in fit_times.items()]))
     if kinds:
         print("\n" + training_table("quadruped"))
+    if args.json:
+        rows = {name: {f"{e:g}": stats for e, stats in row.items()} for name, row in table.items()}
+        store(args.json, {"windows": len(windows), "kind": kind, "table": text, "rows": rows},
+              workers=args.workers)
     print(f"\nprediction of all rows: {elapsed:.0f} s; {platform.processor() or platform.machine()}"
           f", torch {torch.__version__}, {torch.get_num_threads()} threads")
 

@@ -33,7 +33,7 @@ from ekm_lite.models import make_model
 from ekm_lite.pretrained import PRETRAINED_DIR, as_stored, export, load_pretrained
 from ekm_lite.systems import DoubleWell, Quadruped
 from ekm_lite.systems.double_well import control_dataset
-from ekm_lite.systems.quadruped import upright_chains
+from ekm_lite.systems.quadruped import OBSERVATIONS, upright_chains
 from ekm_lite.train import TrainConfig, control_map_errors, train
 
 
@@ -57,7 +57,7 @@ SYSTEMS = {
     "quadruped": System("quadruped",
                         lambda n, w: upright_chains(
                             Quadruped().dataset(n_steps=n, seed=0, workers=w)),
-                        quadruped_windows, (0.01, 0.02), ("com_height",)),
+                        quadruped_windows, (0.01, 0.02), OBSERVATIONS),
 }
 
 
@@ -196,7 +196,8 @@ def main(argv: list[str] | None = None) -> None:
     t.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a model config field, e.g. --set n_z=64")
     t.add_argument("--head", nargs="+", default=None,
-                   help="supervised head (default: x v for the double well, com_height)")
+                   help="supervised head, a leading part of the data's head (default: x v for the "
+                        "double well, all 35 observations for the quadruped)")
     t.add_argument("--steps", type=int, default=10_000)
     t.add_argument("--batch", type=int, default=256)
     t.add_argument("--lr", type=float, default=1e-3)

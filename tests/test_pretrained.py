@@ -38,7 +38,8 @@ def card_windows(system: str, info: dict):
 
     n_chains = w["n_windows"] // WINDOWS_PER_CHAIN
     length = WINDOWS_PER_CHAIN * (w["max_history"] + w["horizon"] + 1)
-    traj = Quadruped().dataset_chain(0, n_steps=n_chains * length, n_chains=n_chains,
+    sim = Quadruped.from_params(info["data"])  # the simulator the model was trained on
+    traj = sim.dataset_chain(0, n_steps=n_chains * length, n_chains=n_chains,
                                      seed=w["data_seed"])
     chain = TrajectorySet(traj.y[None], traj.u[None],
                           traj.com[None, :, None].astype(np.float32), ("com_height",))

@@ -1,5 +1,6 @@
 """The PyBullet quadruped: the URDF edit, determinism, the control modes, the data chunks."""
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -86,10 +87,10 @@ def test_abduction_joints_follow_position_targets_within_their_limits():
 def test_hip_and_knee_joints_follow_velocity_targets():
     sim = Quadruped()
     u = np.zeros((4, 12))
-    u[:, ACTUATED.index(1)] = 0.5  # hip of leg 0: 5 rad/s
-    traj = sim.simulate(u, seed=0, burn_in=0)
+    u[:, ACTUATED.index(1)] = 1.0  # hip of leg 0 at full speed (a slower one may stall
+    traj = sim.simulate(u, seed=0, burn_in=0)  # under the body's weight)
     dq = traj.y[1:, 23 + ACTUATED.index(1)]
-    assert np.allclose(dq, 0.5 * sim.joint_speed, rtol=0.1)
+    assert np.allclose(dq, sim.joint_speed, rtol=0.1)
 
 
 @pytest.mark.parametrize("bad, match", [
@@ -113,7 +114,8 @@ def test_dataset_chunks_resume_to_the_same_data(tmp_path, monkeypatch):
     monkeypatch.setenv("EKM_LITE_CACHE", str(tmp_path))
     sim = Quadruped(burn_in=2)
     first = sim.dataset(n_steps=20, n_chains=2, workers=1, progress=False)
-    assert first.y.shape == (2, 11, len(OBSERVATIONS)) and first.head_names == ("com_height",)
+    assert first.y.shape == (2, 11, len(OBSERVATIONS)) and first.head_names == OBSERVATIONS
+    assert np.array_equal(first.head, first.y)  # the head is every observation, COM first
     assert first.y.dtype == np.float32 and first.u.dtype == np.float32
     chunks = sorted(tmp_path.glob("quadruped-chunks-*/chain-*.npz"))
     assert len(chunks) == 2
@@ -182,3 +184,11 @@ def test_oracle_and_ceiling_windows_reject_bad_input():
         OracleQuadruped(windows).predict(stranger, windows.u_hist[:, :0], windows.u_future)
     with pytest.raises(ValueError, match="restore"):
         windows.system.simulate_from(b"not a bullet file", np.zeros((2, 12)))
+
+
+def test_from_params_rebuilds_the_simulator_of_a_card():
+    sim = Quadruped(joint_speed=2.5, burn_in=3)
+    card_data = json.loads(json.dumps({**sim.params(), "n_steps": 10, "dropped_chains": []}))
+    assert Quadruped.from_params(card_data) == sim  # body_size comes back as a tuple
+    with pytest.raises(ValueError, match="not the parameters of a quadruped"):
+        Quadruped.from_params({"system": "double_well"})

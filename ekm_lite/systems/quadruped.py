@@ -24,7 +24,7 @@ import tempfile
 import warnings
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -146,7 +146,10 @@ class Quadruped:
             box is 0.05 x 0.25 x 0.19 m; see ``benchmarks/quadruped_data.py`` for the tip-over
             counts that chose 2 x 2. None: the stock file (for comparison).
         joint_speed: velocity target of a hip or knee at ``|u| = 1`` (the URDF allows 30 rad/s,
-            which makes the robot jump).
+            which makes the robot jump). 4 rad/s is the fastest speed at which the simulator's
+            own ceiling (``benchmarks/quadruped_ceiling.py``: the true simulator restarted with
+            its joints off by 1e-4 or 1e-2 rad) keeps a median of 120 steps within 2 cm on
+            the 400 held-out windows; at 10 rad/s it is 46 steps at best (100 windows).
         burn_in: random-control steps after the reset before a trajectory starts.
         deterministic_pairs: let PyBullet sort its overlapping pairs each step
             (``deterministicOverlappingPairs``). Only then does a state restored from a
@@ -163,7 +166,7 @@ class Quadruped:
     dt: float = 0.075
     substeps: int = 18
     body_size: tuple[float, float, float] | None = (2.0, 2.0, 0.19)
-    joint_speed: float = 10.0
+    joint_speed: float = 4.0
     burn_in: int = 50
     deterministic_pairs: bool = False
 
@@ -180,10 +183,32 @@ class Quadruped:
 
     def params(self) -> dict:
         """Everything that shapes a trajectory (cache keys, cards)."""
-        fields = asdict(self)
+        values = asdict(self)
         if not self.deterministic_pairs:  # keeps the cache keys of data made before the field
-            del fields["deterministic_pairs"]
-        return {"system": "quadruped", **fields, "version": 1}
+            del values["deterministic_pairs"]
+        return {"system": "quadruped", **values, "version": 2}  # 2: the head is all of y
+
+    @classmethod
+    def from_params(cls, params: dict) -> Quadruped:
+        """The simulator that :meth:`params` (or a card's ``data``) describes.
+
+        Keys that are not fields (the dataset's sizes, the version) are ignored; a list
+        ``body_size`` (as JSON stores it) becomes a tuple.
+
+        Raises:
+            ValueError: ``params`` are not of a quadruped.
+
+        Example:
+            >>> Quadruped.from_params(Quadruped(joint_speed=2.5).params()).joint_speed
+            2.5
+        """
+        if params.get("system") != "quadruped":
+            raise ValueError(f"not the parameters of a quadruped: {params.get('system')!r}")
+        names = {f.name for f in fields(cls)}
+        kw = {k: v for k, v in params.items() if k in names}
+        if kw.get("body_size") is not None:
+            kw["body_size"] = tuple(kw["body_size"])
+        return cls(**kw)
 
     # ------------------------------------------------------------------ the robot
     def urdf(self) -> Path:
@@ -330,7 +355,9 @@ class Quadruped:
 
         Returns:
             A :class:`~ekm_lite.data.TrajectorySet`: ``y`` (C, L+1, n_y) float32, ``u``
-            (C, L, 12) float32, ``head`` (C, L+1, 1) = the COM height in meters.
+            (C, L, 12) float32, ``head`` (C, L+1, 35) = the observations themselves (names
+            ``OBSERVATIONS``; the COM height first, in meters), so a model can supervise
+            any leading part of them.
         """
         if n_steps <= 0 or n_chains <= 0 or n_steps % n_chains:
             raise ValueError(f"n_steps ({n_steps}) must be a positive multiple of n_chains "
@@ -362,12 +389,11 @@ class Quadruped:
                 if chain is None:
                     raise RuntimeError(f"chunk {path} could not be read after it was written")
                 chains.append(tuple(chain[k] for k in keys))
-            y, u, com, tipped = (np.stack(a) for a in zip(*chains, strict=True))
+            y, u, _, tipped = (np.stack(a) for a in zip(*chains, strict=True))
             if tipped.any():  # the widened base exists to prevent this
                 warnings.warn(f"{int(tipped.sum())} of {tipped.size} states in the quadruped "
                               "data are upside down", RuntimeWarning, stacklevel=3)
-            return TrajectorySet(y, u, com[..., None].astype(np.float32), ("com_height",),
-                                 params)
+            return TrajectorySet(y, u, y, OBSERVATIONS, params)  # y[..., 0] is the COM height
 
         return cached(params, make) if cache else make()
 

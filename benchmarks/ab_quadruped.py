@@ -1,0 +1,86 @@
+"""Record an A/B training run of a quadruped model: horizons and error by step, held out.
+
+Each run is a checkpoint written by ``ekm-lite train quadruped ...``; this script measures it
+on the first 300 held-out quadruped windows (those of the learning curves), adds the lever it
+tests and its baseline, and stores the row in ``book/data/quadruped_ab.json`` (chapter 6 shows
+the table). Rows are replaced by name, so rerunning a measurement is harmless.
+
+    python benchmarks/ab_quadruped.py --name "T = 1" --lever "history 1" --baseline "T = 4" \\
+        --checkpoint ~/.cache/ekm_lite/checkpoints/q4_ext_T1/quadruped_extended.ckpt
+    python benchmarks/ab_quadruped.py --show
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ekm_lite.data import atomic_write
+from ekm_lite.diagnose import diagnose
+from ekm_lite.evaluate import quadruped_windows
+from ekm_lite.systems.quadruped import OBSERVATIONS
+from ekm_lite.tables import markdown_table
+from ekm_lite.train import build_from_checkpoint
+
+STORE = Path(__file__).resolve().parents[1] / "book" / "data" / "quadruped_ab.json"
+N_WINDOWS = 300
+EPS = (0.01, 0.02, 0.05)  # meters
+STEPS = (1, 10, 30, 60, 120)  # where the median COM error is reported
+
+
+def measure(checkpoint: Path) -> dict:
+    """A checkpoint's model on the first 300 held-out windows."""
+    state = torch.load(checkpoint, map_location="cpu", weights_only=False)
+    model = build_from_checkpoint(state).eval()
+    windows = quadruped_windows().subset(np.arange(N_WINDOWS))
+    d = diagnose(model, windows, windows.y_hist[:, -1], OBSERVATIONS, eps=EPS)
+    lift = {name: d.lift_error[name]["median"] for name in ("com_height", "base_height", "up_z")
+            if name in d.lift_error}
+    return {
+        "command": state["extra"].get("command"), "kind": state["kind"],
+        "history": model.history, "steps": state["step"],
+        "wall_s": round(state["wall_time"] or float("nan"), 1),
+        **{f"median_{100 * e:g}cm": d.horizon[e]["median"] for e in EPS},
+        "lift_error_median": lift,
+        "error_median_at": {str(k): float(d.error_median[k - 1]) for k in STEPS},
+        "curve": state["extra"].get("curve", []),
+    }
+
+
+def table(rows: list[dict]) -> str:
+    return markdown_table(
+        ["run", "lever (against its baseline)", "baseline", "T", "steps", "1 cm", "2 cm", "5 cm",
+         "median COM error (cm) at " + " / ".join(map(str, STEPS)), "wall (min)"],
+        [[r["name"], r["lever"], r["baseline"], r["history"], f"{r['steps']:,}",
+          *(f"{r[f'median_{100 * e:g}cm']:g}" for e in EPS),
+          " / ".join(f"{100 * r['error_median_at'][str(k)]:.1f}" for k in STEPS),
+          f"{r['wall_s'] / 60:.0f}"] for r in rows])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--name")
+    parser.add_argument("--lever", default="")
+    parser.add_argument("--baseline", default="")
+    parser.add_argument("--checkpoint", type=Path)
+    parser.add_argument("--show", action="store_true", help="print the stored table only")
+    args = parser.parse_args()
+    rows = json.loads(STORE.read_text()) if STORE.exists() else []
+    if not args.show:
+        if not (args.name and args.checkpoint):
+            parser.error("--name and --checkpoint are needed to record a run")
+        torch.set_num_threads(1)
+        row = {"name": args.name, "lever": args.lever, "baseline": args.baseline,
+               **measure(args.checkpoint.expanduser())}
+        rows = [r for r in rows if r["name"] != args.name] + [row]
+        atomic_write(STORE, lambda tmp: tmp.write_text(json.dumps(rows, indent=1) + "\n"))
+    print(f"# quadruped A/B runs, median horizon on the first {N_WINDOWS} held-out windows\n")
+    print(table(rows))
+
+
+if __name__ == "__main__":
+    main()
