@@ -116,6 +116,7 @@ def test_dataset_chunks_resume_to_the_same_data(tmp_path, monkeypatch):
     first = sim.dataset(n_steps=20, n_chains=2, workers=1, progress=False)
     assert first.y.shape == (2, 11, len(OBSERVATIONS)) and first.head_names == OBSERVATIONS
     assert np.array_equal(first.head, first.y)  # the head is every observation, COM first
+    assert first.params["u_max"] == 1.0  # the control box a model is trained for
     assert first.y.dtype == np.float32 and first.u.dtype == np.float32
     chunks = sorted(tmp_path.glob("quadruped-chunks-*/chain-*.npz"))
     assert len(chunks) == 2

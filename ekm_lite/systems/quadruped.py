@@ -395,7 +395,10 @@ class Quadruped:
                               "data are upside down", RuntimeWarning, stacklevel=3)
             return TrajectorySet(y, u, y, OBSERVATIONS, params)  # y[..., 0] is the COM height
 
-        return cached(params, make) if cache else make()
+        data = cached(params, make) if cache else make()
+        # the control box, for the models (not part of the cache key: the data do not depend on it)
+        return TrajectorySet(data.y, data.u, data.head, data.head_names,
+                             {**data.params, "u_max": self.u_max})
 
     def dataset_chain(self, index: int, n_steps: int = 500_000, n_chains: int = 50,
                       seed: int = 0) -> Trajectory:
