@@ -277,15 +277,24 @@ def build_from_checkpoint(state: dict) -> LiftedModel:
 def _prepared(model: LiftedModel | str, data: TrajectorySet, model_config: str
               ) -> tuple[LiftedModel, TrajectorySet]:
     """The model (built from its kind with the data's sizes) and the data cut to its head, with
-    the model's normalization set from the data."""
+    the model's normalization set from the data.
+
+    The model's head may be any of the data's head columns, by name and in the model's order
+    (the quadruped's data carry all 35 observations; a model may supervise some of them).
+    """
     if isinstance(model, str):
         model = make_model(model, model_config, n_y=data.y.shape[-1], n_u=data.u.shape[-1],
                            head=data.head_names)
-    if len(model.config.head) > data.head.shape[-1] or (
-            tuple(data.head_names[: len(model.config.head)]) != model.config.head):
-        raise ValueError(f"model head {model.config.head} is not the start of the data's "
-                         f"head {data.head_names}")
-    head = data.head[..., : len(model.config.head)]
+    missing = [name for name in model.config.head if name not in data.head_names]
+    if missing:
+        raise ValueError(f"model head {model.config.head}: {missing} not in the data's head "
+                         f"{data.head_names}")
+    columns = [data.head_names.index(name) for name in model.config.head]
+    head = data.head[..., columns]
+    k = model.config.observed_head  # the lift copies y's first k columns into these
+    if k and not np.array_equal(head[..., :k], data.y[..., :k]):
+        raise ValueError(f"observed_head={k}: the head's first {k} quantities "
+                         f"{model.config.head[:k]} are not the first {k} observations")
     data = TrajectorySet(data.y, data.u, head, model.config.head, data.params)
     model.set_normalization(data.y, *control_box(data), data.head)
     return model, data

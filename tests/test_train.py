@@ -264,3 +264,16 @@ def test_weight_average_is_what_a_run_delivers_and_resumes(data, tmp_path, tiny_
     torch.testing.assert_close(weights(nearly_last.model), weights(last), rtol=0, atol=1e-6)
     with pytest.raises(ValueError, match="average_decay must be in"):
         run(1.5, "d.ckpt")
+
+
+def test_a_head_can_pick_any_data_columns_by_name(data, tiny_model):
+    # the head (v, x) reverses the data's (x, v): the model's first head quantity is v
+    model = train(tiny_model("koopman", head=("v", "x")), data, quick(steps=2),
+                  progress=False).model
+    v = data.head[..., 1].ravel()
+    assert model.head_mean[0].item() == pytest.approx(v.mean(), rel=1e-5)
+    with pytest.raises(ValueError, match=r"\['theta'\] not in the data's head"):
+        train(tiny_model("koopman", head=("x", "theta")), data, quick(steps=2), progress=False)
+    with pytest.raises(ValueError, match="observed_head=1"):
+        train(tiny_model("koopman", head=("v", "x"), observed_head=1), data, quick(steps=2),
+              progress=False)
