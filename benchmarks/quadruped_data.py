@@ -49,8 +49,8 @@ def tip_run(body, substeps: int, speed: float, n_steps: int,
     return flips, int(traj.tipped.sum()), traj.com
 
 
-def profile(n_steps: int) -> None:
-    """Print where one process spends the time of an ``n_steps`` random trajectory."""
+def profile(n_steps: int) -> str:
+    """Where one process spends the time of an ``n_steps`` random trajectory (a table)."""
     sim = Quadruped()
     sim.random_trajectory(5, seed=0)  # the URDF written, pybullet imported
     profiler = cProfile.Profile()
@@ -62,10 +62,11 @@ def profile(n_steps: int) -> None:
     parts = {"physics (_step: motor targets, substeps)": cumulative["_step"],
              "observation (_observe)": cumulative["_observe"]}
     parts["the rest (connect, burn-in bookkeeping, arrays)"] = total - sum(parts.values())
-    print(f"\n| where one process spends {n_steps:,} steps ({n_steps / total:.0f} steps / s, "
-          "with the profiler on) | seconds | share |\n|---|---|---|")
-    for name, seconds in parts.items():
-        print(f"| {name} | {seconds:.2f} | {100 * seconds / total:.0f}% |")
+    lines = [f"| where one process spends {n_steps:,} steps ({n_steps / total:.0f} steps / s, "
+             "with the profiler on) | seconds | share |", "|---|---|---|"]
+    lines += [f"| {name} | {seconds:.2f} | {100 * seconds / total:.0f}% |"
+              for name, seconds in parts.items()]
+    return "\n".join(lines)
 
 
 def main() -> None:
@@ -80,26 +81,35 @@ def main() -> None:
     parser.add_argument("--skip-tipping", action="store_true")
     parser.add_argument("--profile", type=int, default=0, metavar="N",
                         help="also profile one process over N steps")
-    parser.add_argument("--json", type=Path, help="also store the tip-over table here")
+    parser.add_argument("--json", type=Path,
+                        help="also store the tables here (tip-overs, speed, profile)")
     parser.add_argument("--shipped-steps", type=int,
                         help="steps for the shipped body (default: --steps)")
     parser.add_argument("--bodies", nargs="+", metavar="AxBxC",
                         help="body boxes to test instead of the default ones ('stock' for none)")
     args = parser.parse_args()
 
-    print("| workers | steps | seconds | steps / s |\n|---|---|---|---|")
+    rate = ["| workers | steps | seconds | steps / s |", "|---|---|---|---|"]
     for workers in [] if args.skip_speed else sorted({1, args.workers}):
+        cache = os.environ.get("EKM_LITE_CACHE")
         with tempfile.TemporaryDirectory() as tmp:
             os.environ["EKM_LITE_CACHE"] = tmp  # a cold cache: every chain is simulated
             start = time.perf_counter()
             Quadruped().dataset(n_steps=args.speed_steps, n_chains=2 * args.workers,
                                 workers=workers, cache=False, progress=False)
             seconds = time.perf_counter() - start
-        print(f"| {workers} | {args.speed_steps:,} | {seconds:.1f} | "
-              f"{args.speed_steps / seconds:.0f} |")
+        if cache is None:
+            del os.environ["EKM_LITE_CACHE"]
+        else:
+            os.environ["EKM_LITE_CACHE"] = cache
+        rate.append(f"| {workers} | {args.speed_steps:,} | {seconds:.1f} | "
+                     f"{args.speed_steps / seconds:.0f} |")
+    if len(rate) > 2:
+        print("\n".join(rate))
 
-    if args.profile:
-        profile(args.profile)
+    where = profile(args.profile) if args.profile else ""
+    if where:
+        print("\n" + where)
     bodies = BODIES if not args.bodies else {
         b: None if b == "stock" else tuple(float(x) for x in b.split("x")) for b in args.bodies}
     if args.skip_tipping:
@@ -125,7 +135,9 @@ def main() -> None:
                              f"{100 * down:.1f}% | {lo:.2f}-{hi:.2f} | {com.max():.2f} |")
                 print(lines[-1], flush=True)
     if args.json:
-        store(args.json, {"table": "\n".join(lines)}, workers=args.workers)
+        store(args.json, {"table": "\n".join(lines), "joint_speeds": args.joint_speeds,
+                          "speed": "\n".join(rate) if len(rate) > 2 else "",
+                          "profile": where}, workers=args.workers)
 
 
 if __name__ == "__main__":

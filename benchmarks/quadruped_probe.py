@@ -1,0 +1,139 @@
+"""How much of the next COM height do the observations and controls hold? Three direct fits.
+
+    python benchmarks/quadruped_probe.py                   # one step ahead, about 6 minutes
+    python benchmarks/quadruped_probe.py --ahead 1 10 --json book/data/quadruped_probe.json
+
+Before blaming a lifted model for its horizon, ask what any predictor of the same inputs can
+do. Each probe maps the last two observations (normalized) and the next ``k`` controls to the
+COM height ``k`` steps later, trained by Adam on the 500,000-step training data (its change
+from the last height is the target) and scored on the 400 held-out windows (median and 90th
+percentile of the absolute error) beside holding the last height. The probes differ in how
+the controls may enter:
+
+- ``mlp``: any function of (y, u) (an MLP, 3 x 512, SiLU);
+- ``bilinear``: a(y) + b(y) . u, the effect of the controls depending on the state (an MLP
+  gives a and b);
+- ``linear in u``: a(y) + B u with a constant B, as in a Koopman model's one step
+  (z' = A z + B u, with the lift's features of y in z).
+
+Time: each probe is 4,000 steps of 1,024 windows on one thread, about 2 minutes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from _record import store
+from torch import nn
+
+from ekm_lite.evaluate import quadruped_windows
+from ekm_lite.systems import Quadruped
+from ekm_lite.tables import markdown_table
+
+SCALE = 0.05  # m: the target (COM change) is fitted in these units
+STRUCTURES = ("mlp", "bilinear", "linear in u")
+
+
+class Probe(nn.Module):
+    """COM change after ``ahead`` steps from the last two observations and the controls."""
+
+    def __init__(self, structure: str, n_y: int, n_u: int, width: int = 512):
+        super().__init__()
+        self.structure, n_in, n_c = structure, 2 * n_y, n_u
+
+        def mlp(n_from: int, n_to: int) -> nn.Sequential:
+            return nn.Sequential(nn.Linear(n_from, width), nn.SiLU(), nn.Linear(width, width),
+                                 nn.SiLU(), nn.Linear(width, width), nn.SiLU(),
+                                 nn.Linear(width, n_to))
+
+        if structure == "mlp":
+            self.net = mlp(n_in + n_c, 1)
+        elif structure == "bilinear":
+            self.net = mlp(n_in, 1 + n_c)  # a(y) and b(y)
+        else:
+            self.net, self.B = mlp(n_in, 1), nn.Linear(n_c, 1, bias=False)
+
+    def forward(self, y: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """(B, 2 n_y) normalized observations, (B, k n_u) controls -> (B,) COM change / SCALE."""
+        if self.structure == "mlp":
+            return self.net(torch.cat([y, u], -1))[:, 0]
+        out = self.net(y)  # (B, 1 + k n_u) or (B, 1)
+        if self.structure == "bilinear":
+            return out[:, 0] + (out[:, 1:] * u).sum(-1)
+        return out[:, 0] + self.B(u)[:, 0]
+
+
+def fit(structure: str, ahead: int, steps: int, seed: int = 0) -> dict:
+    """Train one probe and score it on the held-out windows."""
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    data = Quadruped().dataset(progress=False)
+    y, u = data.y, data.u  # (C, L+1, n_y), (C, L, n_u)
+    flat = y.reshape(-1, y.shape[-1])
+    mean, std = flat.mean(0), flat.std(0) + 1e-8
+    t = lambda a: torch.as_tensor(a, dtype=torch.float32)  # noqa: E731
+
+    def inputs(last_two: np.ndarray, controls: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        return (t(((last_two - mean) / std).reshape(len(last_two), -1)),
+                t(controls.reshape(len(controls), -1)))
+
+    probe = Probe(structure, y.shape[-1], u.shape[-1] * ahead)
+    optimizer = torch.optim.Adam(probe.parameters(), 1e-3)
+    start = time.perf_counter()
+    chains, length = u.shape[:2]
+    for step in range(steps):
+        if step == int(0.75 * steps):
+            optimizer.param_groups[0]["lr"] = 2e-4
+        c = rng.integers(chains, size=1024)
+        s = rng.integers(1, length - ahead + 1, size=1024)  # y_{s-1}, y_s, u_s..u_{s+k-1}
+        last_two = y[c[:, None], s[:, None] + np.array([-1, 0])]  # (B, 2, n_y)
+        controls = u[c[:, None], s[:, None] + np.arange(ahead)]  # (B, k, n_u)
+        target = t((y[c, s + ahead, 0] - y[c, s, 0]) / SCALE)
+        loss = (probe(*inputs(last_two, controls)) - target).pow(2).mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    windows = quadruped_windows()
+    with torch.no_grad():
+        change = probe(*inputs(windows.y_hist[:, -2:], windows.u_future[:, :ahead])).numpy()
+    last = windows.y_hist[:, -1, 0]
+    truth = windows.head[:, ahead - 1, 0]
+    error, hold = np.abs(last + SCALE * change - truth), np.abs(last - truth)
+    return {"structure": structure, "ahead": ahead, "steps": steps,
+            "seconds": round(time.perf_counter() - start, 1),
+            "median_cm": 100 * float(np.median(error)),
+            "p90_cm": 100 * float(np.percentile(error, 90)),
+            "hold_median_cm": 100 * float(np.median(hold)),
+            "hold_p90_cm": 100 * float(np.percentile(hold, 90))}
+
+
+def table(rows: list[dict]) -> str:
+    body = [[r["structure"], r["ahead"], f"{r['median_cm']:.2f} / {r['p90_cm']:.2f}",
+             f"{r['hold_median_cm']:.2f} / {r['hold_p90_cm']:.2f}", f"{r['seconds']:.0f}"]
+            for r in rows]
+    return markdown_table(["probe", "steps ahead", "|error| median / p90 (cm)",
+                           "hold-last median / p90 (cm)", "fit (s)"], body)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--ahead", type=int, nargs="+", default=[1])
+    parser.add_argument("--structures", nargs="+", default=list(STRUCTURES), choices=STRUCTURES)
+    parser.add_argument("--steps", type=int, default=4000)
+    parser.add_argument("--json", type=Path, help="also store the rows and the command here")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    rows = [fit(s, k, args.steps) for k in args.ahead for s in args.structures]
+    text = table(rows)
+    print(f"# what the observations hold: the COM height k steps ahead, {len(rows)} probes on "
+          f"the 400 held-out windows\n\n{text}")
+    if args.json:
+        store(args.json, {"rows": rows, "table": text})
+
+
+if __name__ == "__main__":
+    main()
