@@ -50,6 +50,9 @@ class TrainConfig:
             is ||.||^2 / n_z (0: off, the paper's loss).
         consistency_steps: how many of the k = 1..n enter that term, drawn at random each step
             (0: all of them; fewer costs fewer extra lifts).
+        head_discount: the head error at rollout step k is weighted ``head_discount ** k``
+            (the weights scaled to average 1 over k = 0..n), so that early steps count more; 1:
+            every step alike (the paper's loss).
         eval_every: steps between learning-curve evaluations (0: none); see :func:`train`.
         average_decay: decay of an exponential moving average of the weights
             (``torch.optim.swa_utils``), updated after every step (0: off). With it, the
@@ -77,6 +80,7 @@ class TrainConfig:
     polish_weight: float = 100.0
     consistency_weight: float = 0.0
     consistency_steps: int = 0
+    head_discount: float = 1.0
     eval_every: int = 0
     average_decay: float = 0.0
 
@@ -142,7 +146,8 @@ class WindowSampler:
 
 
 def losses(model: LiftedModel, batch, generator: torch.Generator | None = None,
-           consistency_steps: int | None = None) -> dict[str, torch.Tensor]:
+           consistency_steps: int | None = None, head_discount: float = 1.0
+           ) -> dict[str, torch.Tensor]:
     """The training terms on one batch (normalized head units), each unweighted
     (:func:`objective` weights and sums them).
 
@@ -152,13 +157,22 @@ def losses(model: LiftedModel, batch, generator: torch.Generator | None = None,
         generator: draws the control map's sample points and the consistency steps.
         consistency_steps: None leaves out the latent consistency term; 0 uses every k = 1..n;
             m > 0 uses m distinct k drawn at random.
+        head_discount: weight ``head_discount ** k`` of the head error at step k (scaled to
+            average 1); 1 weights every step alike.
     """
     y_hist, u_hist, u_future, head, y_future = batch
     z0 = model.lift(y_hist, u_hist)  # (B, n_z)
     z = torch.cat([z0[:, None], model.rollout_lifted(z0, u_future)], 1)  # (B, n+1, n_z)
     n_head = head.shape[-1]
     target = (head - model.head_mean) / model.head_scale  # (B, n+1, n_head)
-    terms = {"head": (z[..., :n_head] - target).pow(2).mean()}
+    error = (z[..., :n_head] - target).pow(2)  # (B, n+1, n_head)
+    if head_discount == 1.0:
+        terms = {"head": error.mean()}
+    else:
+        by_step = error.mean((0, 2))  # (n+1,)
+        weights = head_discount ** torch.arange(by_step.shape[0], dtype=by_step.dtype,
+                                                device=by_step.device)  # (n+1,)
+        terms = {"head": (weights * by_step).sum() / weights.sum()}
     if consistency_steps is not None:
         terms["consistency"] = latent_consistency(model, z, y_hist, u_hist, u_future, y_future,
                                                   consistency_steps, generator)
@@ -214,7 +228,7 @@ def objective(model: LiftedModel, batch, config: TrainConfig, step: int,
         ``(total, terms)``: the objective to minimize, and the unweighted terms (the log's).
     """
     consistency = config.consistency_steps if config.consistency_weight > 0 else None
-    terms = losses(model, batch, generator, consistency)
+    terms = losses(model, batch, generator, consistency, config.head_discount)
     return weighted_total(terms, config.weights(step)), terms
 
 

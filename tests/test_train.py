@@ -277,3 +277,19 @@ def test_a_head_can_pick_any_data_columns_by_name(data, tiny_model):
     with pytest.raises(ValueError, match="observed_head=1"):
         train(tiny_model("koopman", head=("v", "x"), observed_head=1), data, quick(steps=2),
               progress=False)
+
+
+def test_head_discount_weights_early_rollout_steps(data, tiny_model):
+    from ekm_lite.train import WindowSampler, losses
+
+    model = train(tiny_model("koopman"), data, quick(steps=2), progress=False).model
+    sampler = WindowSampler(data, model.history, 6, "cpu", torch.Generator().manual_seed(0))
+    batch = sampler.sample(16, 6)
+    with torch.no_grad():
+        plain = losses(model, batch)["head"]
+        assert losses(model, batch, head_discount=1.0)["head"] == plain
+        # a vanishing discount keeps step 0 alone, whose error the step-0 lift alone decides
+        z0 = model.lift(batch[0], batch[1])
+        target = (batch[3][:, 0] - model.head_mean) / model.head_scale
+        step0 = (z0[:, : target.shape[-1]] - target).pow(2).mean()
+        torch.testing.assert_close(losses(model, batch, head_discount=1e-12)["head"], step0)
