@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import platform
@@ -20,3 +21,22 @@ def store(path: Path, record: dict, workers: int | None = None) -> None:
     full = {**record, "command": "python " + " ".join(map(shlex.quote, sys.argv)),
             "hardware": hardware}
     atomic_write(Path(path), lambda tmp: tmp.write_text(json.dumps(full, indent=1)))
+
+
+def ab_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of an A/B recorder: the run's name, lever, baseline and checkpoint, --show."""
+    parser.add_argument("--name")
+    parser.add_argument("--lever", default="")
+    parser.add_argument("--baseline", default="")
+    parser.add_argument("--checkpoint", type=Path)
+    parser.add_argument("--show", action="store_true", help="print the stored table only")
+
+
+def record_row(path: Path, row: dict | None) -> list[dict]:
+    """The A/B rows stored in ``path``, with ``row`` (unless None) replacing the row of its name;
+    the file is written back atomically when a row is added."""
+    rows = json.loads(path.read_text()) if path.exists() else []
+    if row is not None:
+        rows = [r for r in rows if r["name"] != row["name"]] + [row]
+        atomic_write(path, lambda tmp: tmp.write_text(json.dumps(rows, indent=1) + "\n"))
+    return rows

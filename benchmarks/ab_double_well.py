@@ -13,13 +13,12 @@ shows the table). Rows are replaced by name, so rerunning a measurement is harml
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 import torch
+from _record import ab_arguments, record_row
 
-from ekm_lite.data import atomic_write
 from ekm_lite.diagnose import diagnose_double_well
 from ekm_lite.evaluate import heldout_windows
 from ekm_lite.pretrained import card, load_pretrained
@@ -69,22 +68,17 @@ def table(rows: list[dict]) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--name")
-    parser.add_argument("--lever", default="")
-    parser.add_argument("--baseline", default="")
-    parser.add_argument("--checkpoint", type=Path)
+    ab_arguments(parser)
     parser.add_argument("--pretrained", help="a shipped model instead, e.g. double_well:extended")
-    parser.add_argument("--show", action="store_true", help="print the stored table only")
     args = parser.parse_args()
-    rows = json.loads(STORE.read_text()) if STORE.exists() else []
+    row = None
     if not args.show:
         if not (args.name and (args.checkpoint or args.pretrained)):
             parser.error("--name and --checkpoint (or --pretrained) are needed to record a run")
         source = args.checkpoint.expanduser() if args.checkpoint else None
         row = {"name": args.name, "lever": args.lever, "baseline": args.baseline,
                **measure(source, args.pretrained)}
-        rows = [r for r in rows if r["name"] != args.name] + [row]
-        atomic_write(STORE, lambda tmp: tmp.write_text(json.dumps(rows, indent=1) + "\n"))
+    rows = record_row(STORE, row)
     print(f"# double-well A/B runs, median horizon on the first {N_WINDOWS} held-out windows\n")
     print(table(rows))
 

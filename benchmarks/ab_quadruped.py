@@ -13,13 +13,12 @@ the table). Rows are replaced by name, so rerunning a measurement is harmless.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 import torch
+from _record import ab_arguments, record_row
 
-from ekm_lite.data import atomic_write
 from ekm_lite.diagnose import diagnose
 from ekm_lite.evaluate import quadruped_windows
 from ekm_lite.systems.quadruped import OBSERVATIONS
@@ -63,21 +62,16 @@ def table(rows: list[dict]) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--name")
-    parser.add_argument("--lever", default="")
-    parser.add_argument("--baseline", default="")
-    parser.add_argument("--checkpoint", type=Path)
-    parser.add_argument("--show", action="store_true", help="print the stored table only")
+    ab_arguments(parser)
     args = parser.parse_args()
-    rows = json.loads(STORE.read_text()) if STORE.exists() else []
+    row = None
     if not args.show:
         if not (args.name and args.checkpoint):
             parser.error("--name and --checkpoint are needed to record a run")
         torch.set_num_threads(1)
         row = {"name": args.name, "lever": args.lever, "baseline": args.baseline,
                **measure(args.checkpoint.expanduser())}
-        rows = [r for r in rows if r["name"] != args.name] + [row]
-        atomic_write(STORE, lambda tmp: tmp.write_text(json.dumps(rows, indent=1) + "\n"))
+    rows = record_row(STORE, row)
     print(f"# quadruped A/B runs, median horizon on the first {N_WINDOWS} held-out windows\n")
     print(table(rows))
 
