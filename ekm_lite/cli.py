@@ -197,8 +197,8 @@ def main(argv: list[str] | None = None) -> None:
     t.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a model config field, e.g. --set n_z=64")
     t.add_argument("--head", nargs="+", default=None,
-                   help="supervised head, a leading part of the data's head (default: x v for the "
-                        "double well, all 35 observations for the quadruped)")
+                   help="supervised head: names of the data's head columns (default: x v for "
+                        "the double well, all 35 observations for the quadruped)")
     t.add_argument("--steps", type=int, default=10_000)
     t.add_argument("--batch", type=int, default=256)
     t.add_argument("--lr", type=float, default=1e-3)

@@ -304,7 +304,8 @@ def _prepared(model: LiftedModel | str, data: TrajectorySet, model_config: str
         raise ValueError(f"model head {model.config.head}: {missing} not in the data's head "
                          f"{data.head_names}")
     columns = [data.head_names.index(name) for name in model.config.head]
-    head = data.head[..., columns]
+    leading = columns == list(range(len(columns)))  # a view then, not a copy
+    head = data.head[..., : len(columns)] if leading else data.head[..., columns]
     k = model.config.observed_head  # the lift copies y's first k columns into these
     if k and not np.array_equal(head[..., :k], data.y[..., :k]):
         raise ValueError(f"observed_head={k}: the head's first {k} quantities "

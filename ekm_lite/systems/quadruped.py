@@ -357,7 +357,7 @@ class Quadruped:
             A :class:`~ekm_lite.data.TrajectorySet`: ``y`` (C, L+1, n_y) float32, ``u``
             (C, L, 12) float32, ``head`` (C, L+1, 35) = the observations themselves (names
             ``OBSERVATIONS``; the COM height first, in meters), so a model can supervise
-            any leading part of them.
+            any of them.
         """
         if n_steps <= 0 or n_chains <= 0 or n_steps % n_chains:
             raise ValueError(f"n_steps ({n_steps}) must be a positive multiple of n_chains "
