@@ -32,11 +32,13 @@ def ab_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--show", action="store_true", help="print the stored table only")
 
 
-def record_row(path: Path, row: dict | None) -> list[dict]:
-    """The A/B rows stored in ``path``, with ``row`` (unless None) replacing the row of its name;
-    the file is written back atomically when a row is added."""
+def record_row(path: Path, args: argparse.Namespace, measured: dict | None) -> list[dict]:
+    """The A/B rows stored in ``path``; with ``measured`` (the numbers of a run), the row of
+    ``args.name``, ``args.lever`` and ``args.baseline`` replaces the stored row of that name
+    and the file is written back atomically."""
     rows = json.loads(path.read_text()) if path.exists() else []
-    if row is not None:
+    if measured is not None:
+        row = {"name": args.name, "lever": args.lever, "baseline": args.baseline, **measured}
         rows = [r for r in rows if r["name"] != row["name"]] + [row]
         atomic_write(path, lambda tmp: tmp.write_text(json.dumps(rows, indent=1) + "\n"))
     return rows

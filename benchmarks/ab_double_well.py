@@ -71,14 +71,13 @@ def main() -> None:
     ab_arguments(parser)
     parser.add_argument("--pretrained", help="a shipped model instead, e.g. double_well:extended")
     args = parser.parse_args()
-    row = None
+    measured = None
     if not args.show:
         if not (args.name and (args.checkpoint or args.pretrained)):
             parser.error("--name and --checkpoint (or --pretrained) are needed to record a run")
         source = args.checkpoint.expanduser() if args.checkpoint else None
-        row = {"name": args.name, "lever": args.lever, "baseline": args.baseline,
-               **measure(source, args.pretrained)}
-    rows = record_row(STORE, row)
+        measured = measure(source, args.pretrained)
+    rows = record_row(STORE, args, measured)
     print(f"# double-well A/B runs, median horizon on the first {N_WINDOWS} held-out windows\n")
     print(table(rows))
 

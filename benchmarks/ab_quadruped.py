@@ -64,14 +64,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ab_arguments(parser)
     args = parser.parse_args()
-    row = None
+    measured = None
     if not args.show:
         if not (args.name and args.checkpoint):
             parser.error("--name and --checkpoint are needed to record a run")
         torch.set_num_threads(1)
-        row = {"name": args.name, "lever": args.lever, "baseline": args.baseline,
-               **measure(args.checkpoint.expanduser())}
-    rows = record_row(STORE, row)
+        measured = measure(args.checkpoint.expanduser())
+    rows = record_row(STORE, args, measured)
     print(f"# quadruped A/B runs, median horizon on the first {N_WINDOWS} held-out windows\n")
     print(table(rows))
 
