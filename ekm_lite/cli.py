@@ -30,7 +30,7 @@ from ekm_lite.data import TrajectorySet, Windows, cache_dir
 from ekm_lite.evaluate import heldout_windows, horizons, quadruped_windows
 from ekm_lite.metrics import horizon_stats
 from ekm_lite.models import make_model
-from ekm_lite.pretrained import PRETRAINED_DIR, as_stored, export, load_pretrained
+from ekm_lite.pretrained import PRETRAINED_DIR, as_stored, export, load_pretrained, write_checkpoint
 from ekm_lite.systems import DoubleWell, Quadruped
 from ekm_lite.systems.double_well import control_dataset
 from ekm_lite.systems.quadruped import OBSERVATIONS, upright_chains
@@ -147,8 +147,10 @@ def cmd_train(args) -> None:
         info["init"] = stages[0]
         info["earlier_stages"] = stages
         if all(stage.get("wall_time") is not None for stage in stages):
+            # the map swap of a bounded fine-tune (models.bounding) ran before its clock started
+            swap = stages[0].get("bounded_map", {}).get("wall_s", 0.0)
             info["wall_time_total_s"] = round(
-                result.wall_time + sum(stage["wall_time"] for stage in stages), 1)
+                result.wall_time + swap + sum(stage["wall_time"] for stage in stages), 1)
     shipped = as_stored(result.model.cpu())
     info.update(measure(shipped, system, data))  # horizons of the stored (float16) weights
     export(shipped, path, info)
@@ -168,7 +170,10 @@ def earlier_stages(checkpoint: Path) -> list[dict]:
         path = Path(init["checkpoint"])
         if not path.exists():
             break
-        init = torch.load(path, map_location="cpu", weights_only=False)["extra"].get("init")
+        extra = torch.load(path, map_location="cpu", weights_only=False)["extra"]
+        if "earlier_stages" in extra:  # rebuilt from a card (pretrained.write_checkpoint)
+            return stages + [s for s in extra["earlier_stages"] if s["checkpoint"] not in seen]
+        init = extra.get("init")
     return stages
 
 
@@ -185,6 +190,12 @@ def cmd_evaluate(args) -> None:
         s = result[f"stats_eps{eps:g}"]
         print(f"{args.model} eps {eps:g}: median {s['median']:.1f}, mean {s['mean']:.1f}, "
               f"quartiles {s['q25']:.0f}-{s['q75']:.0f} over {s['n']} windows")
+
+
+def cmd_checkpoint(args) -> None:
+    path = write_checkpoint(SYSTEMS[args.system].name, args.model,
+                            Path(args.out).expanduser() if args.out else None)
+    print(f"wrote {path}")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -242,6 +253,12 @@ def main(argv: list[str] | None = None) -> None:
     e.add_argument("system", choices=SYSTEMS)
     e.add_argument("--model", required=True, choices=("koopman", "convex", "extended"))
     e.set_defaults(func=cmd_evaluate)
+    k = sub.add_parser("checkpoint", help="write a shipped model as the training checkpoint "
+                                          "its card's command wrote (to fine-tune it, --init)")
+    k.add_argument("system", choices=SYSTEMS)
+    k.add_argument("--model", required=True, choices=("koopman", "convex", "extended"))
+    k.add_argument("--out", default=None, help="path (default: the one the card's command wrote)")
+    k.set_defaults(func=cmd_checkpoint)
     args = parser.parse_args(argv)
     args.argv = list(sys.argv[1:] if argv is None else argv)  # the command, for the card
     np.seterr(all="ignore")

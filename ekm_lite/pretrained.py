@@ -104,3 +104,45 @@ def export(model: LiftedModel, path: Path, info: dict, half: bool = True) -> Non
             "storage": "float16" if half else "float32"}
     atomic_write(path.with_suffix(".json"),
                  lambda tmp: tmp.write_text(json.dumps(info, indent=1) + "\n"))
+
+
+def write_checkpoint(system: str, kind: str, path: Path | None = None) -> Path:
+    """Write a shipped model as the training checkpoint its card's command wrote.
+
+    Fine-tuning starts from a checkpoint (``ekm-lite train ... --init CHECKPOINT``); this one
+    rebuilds it from the shipped weights where the original is gone (a new machine): the
+    weights (float16, as shipped, loaded as float32), the model and training configs, the
+    command, steps and wall time, and the card's earlier stages, so that a card of a fine-tune
+    still lists every stage. Its optimizer state is a fresh Adam's.
+
+    Args:
+        system, kind: the shipped model (:func:`available`).
+        path: where to write; default: the ``--checkpoint-dir`` of the card's command (the
+            cache's ``checkpoints`` folder without one), ``<system>_<kind>.ckpt``.
+
+    Returns:
+        The path written (atomically).
+    """
+    import shlex
+
+    from ekm_lite.data import cache_dir
+    from ekm_lite.train import TrainConfig, save_checkpoint
+
+    info = card(system, kind)
+    if path is None:
+        words = shlex.split(info["command"])
+        folder = (Path(words[words.index("--checkpoint-dir") + 1]).expanduser()
+                  if "--checkpoint-dir" in words else cache_dir() / "checkpoints")
+        path = folder / f"{system}_{kind}.ckpt"
+    model = load_pretrained(system, kind)
+    train_config = TrainConfig(**info["train_config"])
+    extra = {"command": info["command"], "curve": info.get("learning_curve", []),
+             "rebuilt_from_shipped": f"{system}_{kind}.pt ({info.get('storage', 'float16')})"}
+    if info.get("init"):
+        extra["init"] = info["init"]
+        extra["earlier_stages"] = info.get("earlier_stages", [info["init"]])
+    optimizer = torch.optim.Adam(model.parameters(), lr=train_config.lr)
+    save_checkpoint(Path(path), model, optimizer, train_config.total_steps, train_config,
+                    torch.Generator().manual_seed(train_config.seed), [], extra,
+                    info["wall_time_s"])
+    return Path(path)

@@ -315,15 +315,41 @@ def _prepared(model: LiftedModel | str, data: TrajectorySet, model_config: str
     return model, data
 
 
-def _load_init(model: LiftedModel, init: str | Path) -> dict:
-    """Load the weights of a converged run's checkpoint; what ``extra["init"]`` records of it."""
+def _bounds_its_map(state: dict, model: LiftedModel) -> bool:
+    """Whether ``state`` holds ``model`` but with the autoencoder map where it has the bounded."""
+    if state["kind"] != "extended" or model.kind != "extended":
+        return False
+    wanted = model.config.to_dict()
+    return (wanted["control_map"] == "bounded"
+            and state["model_config"].get("control_map", "autoencoder") == "autoencoder"
+            and {**wanted, "control_map": "autoencoder"}
+            == type(model.config)(**state["model_config"]).to_dict())
+
+
+def _load_init(model: LiftedModel, init: str | Path, data: TrajectorySet, seed: int) -> dict:
+    """Load the weights of a converged run's checkpoint; what ``extra["init"]`` records of it.
+
+    A checkpoint of the same Extended model with the paper's autoencoder map may start a model
+    with the bounded map: its map is swapped by :func:`ekm_lite.models.bounding.bound_control_map`
+    (fitted on 200,000 lifted training histories), and the fit is recorded under "bounded_map".
+    """
     first = torch.load(init, map_location="cpu", weights_only=False)
-    if not holds_model(first, model):
+    record = {}
+    if _bounds_its_map(first, model):
+        from ekm_lite.models.bounding import bound_control_map
+
+        old = build_from_checkpoint(first)
+        z = lifted_states(old, data, 200_000, np.random.default_rng(seed))  # (200000, n_z)
+        bounded, record["bounded_map"] = bound_control_map(old, z, seed=seed)
+        model.load_state_dict(bounded.state_dict())
+    elif holds_model(first, model):
+        model.load_state_dict(delivered_weights(first))
+    else:
         raise ValueError(f"init checkpoint {init} holds another model ({first['kind']}, "
                          f"{first['model_config']})")
-    model.load_state_dict(delivered_weights(first))
     return {"checkpoint": str(init), "step": first["step"], "wall_time": first.get("wall_time"),
-            "command": first["extra"].get("command"), "train_config": first["train_config"]}
+            "command": first["extra"].get("command"), "train_config": first["train_config"],
+            **record}
 
 
 @dataclass
@@ -436,7 +462,9 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
             call without it resumes and finishes the schedule of ``config.steps``.
         init: a checkpoint of a converged run to start from (fine-tuning): its weights, not
             its optimizer or schedule. Its command, steps and wall time are kept in ``extra``
-            under "init", so a card tells both stages. Ignored when resuming.
+            under "init", so a card tells both stages. Ignored when resuming. An Extended
+            model with ``control_map="bounded"`` may start from the same model with the
+            autoencoder map: the map is swapped first (:mod:`ekm_lite.models.bounding`).
         evaluate: called on the model (in eval mode, without gradients) every
             ``config.eval_every`` steps and at the end; its numbers, with the step and the
             training wall time so far, form the learning curve (``TrainResult.curve``).
@@ -456,7 +484,7 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
     resuming = checkpoint is not None and resume and Path(checkpoint).exists()
     run = _Run(extra=dict(extra or {}))
     if init is not None and not resuming:
-        run.extra["init"] = _load_init(model, init)
+        run.extra["init"] = _load_init(model, init, data, config.seed)
     model.to(config.device)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     generator = torch.Generator().manual_seed(config.seed)
@@ -469,6 +497,8 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
     model.train()
     clock = _Clock(run.earlier)
     end = config.total_steps if stop_at is None else min(stop_at, config.total_steps)
+    if init is not None and not resuming and config.eval_every and evaluate is not None:
+        _evaluate(delivered, evaluate, 0, run, clock)  # a fine-tune's curve starts at its init
 
     def save(step: int) -> None:
         save_checkpoint(checkpoint, model, optimizer, step, config, generator, run.log,
@@ -523,12 +553,8 @@ def control_map_errors(model, data: TrajectorySet, n: int = 4096, seed: int = 0,
     a map with a state-dependent image (``image(z)``), that image.
     """
     rng = np.random.default_rng(seed)
-    T, n_u = model.history, model.config.n_u
-    c = rng.integers(data.y.shape[0], size=n)
-    s = rng.integers(data.u.shape[1] - T, size=n)
-    obs, ctl = window_index(s, T)  # the histories alone: (n, T+1), (n, T)
-    y = torch.as_tensor(data.y[c[:, None], obs], dtype=torch.float32)
-    u = torch.as_tensor(data.u[c[:, None], ctl], dtype=torch.float32)
+    n_u = model.config.n_u
+    z = lifted_states(model, data, n, rng)  # (n, n_z)
     if n_u == 1:
         unit = np.tile(np.linspace(-1, 1, per_state), n)[:, None]  # (n * per_state, 1)
     else:
@@ -536,7 +562,7 @@ def control_map_errors(model, data: TrajectorySet, n: int = 4096, seed: int = 0,
     unit = torch.as_tensor(unit, dtype=torch.float32)
     with torch.no_grad():
         h = model.control_map
-        zz = model.lift(y, u).repeat_interleave(per_state, 0)  # (n * per_state, n_z)
+        zz = z.repeat_interleave(per_state, 0)  # (n * per_state, n_z)
         v = unit
         if hasattr(h, "image"):
             low, high = h.image(zz)
@@ -552,3 +578,18 @@ def control_map_errors(model, data: TrajectorySet, n: int = 4096, seed: int = 0,
             "roundtrip_v_max_pct": 100 * float(err_v.max()),
             "roundtrip_v_rms_pct": 100 * float(err_v.pow(2).mean().sqrt()),
             "out_of_bounds_max_pct": 100 * float(torch.maximum(out_u, out_v))}
+
+
+def lifted_states(model: LiftedModel, data: TrajectorySet, n: int,
+                  rng: np.random.Generator) -> torch.Tensor:
+    """The model's lift of ``n`` random observed histories of ``data``: (n, n_z), float32."""
+    T = model.history
+    c = rng.integers(data.y.shape[0], size=n)
+    s = rng.integers(data.u.shape[1] - T, size=n)
+    obs, ctl = window_index(s, T)  # the histories alone: (n, T+1), (n, T)
+    y = torch.as_tensor(data.y[c[:, None], obs], dtype=torch.float32)
+    u = torch.as_tensor(data.u[c[:, None], ctl], dtype=torch.float32)
+    device = next(model.parameters()).device
+    with torch.no_grad():
+        return torch.cat([model.lift(y[i:i + 8192].to(device), u[i:i + 8192].to(device)).cpu()
+                          for i in range(0, n, 8192)])

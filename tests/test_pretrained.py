@@ -105,3 +105,24 @@ def test_training_table_has_a_row_per_shipped_model():
         assert len(lines) == 2 + len(shipped(system))
         for kind, line in zip(shipped(system), lines[2:], strict=True):
             assert f"{card(system, kind)['train_config']['steps']:,}" in line
+
+
+def test_a_shipped_model_rebuilt_as_a_checkpoint_predicts_the_same(tmp_path):
+    from ekm_lite.cli import earlier_stages
+    from ekm_lite.pretrained import write_checkpoint
+    from ekm_lite.train import build_from_checkpoint
+
+    info = card("double_well", "extended")
+    path = write_checkpoint("double_well", "extended", tmp_path / "shipped.ckpt")
+    state = torch.load(path, weights_only=False)
+    assert state["extra"]["command"] == info["command"]
+    windows = heldout_windows().subset(np.arange(20))
+    np.testing.assert_array_equal(horizons(build_from_checkpoint(state), windows, 0.1),
+                                  horizons(load_pretrained("double_well", "extended"), windows,
+                                           0.1))
+    # a fine-tune of it lists the rebuilt stage, then every stage of the shipped card
+    child = tmp_path / "child.ckpt"
+    torch.save({"extra": {"init": {"checkpoint": str(path), "command": "fine-tune"}}}, child)
+    stages = earlier_stages(child)
+    assert [s["command"] for s in stages[1:]] == [s["command"] for s in
+                                                  info.get("earlier_stages", [])]

@@ -293,3 +293,23 @@ def test_head_discount_weights_early_rollout_steps(data, tiny_model):
         target = (batch[3][:, 0] - model.head_mean) / model.head_scale
         step0 = (z0[:, : target.shape[-1]] - target).pow(2).mean()
         torch.testing.assert_close(losses(model, batch, head_discount=1e-12)["head"], step0)
+
+
+def test_init_from_the_autoencoder_model_bounds_its_map(data, tmp_path, tiny_model, monkeypatch):
+    import ekm_lite.models.bounding as bounding
+
+    fit = bounding.bound_control_map
+    monkeypatch.setattr(bounding, "bound_control_map",
+                        lambda model, z, seed: fit(model, z[:2048], steps=20, batch=64, seed=seed))
+    first = tmp_path / "autoencoder.ckpt"
+    train(tiny_model("extended"), data, quick(steps=10), checkpoint=first, progress=False)
+    bounded = tiny_model("extended", control_map="bounded")
+    result = train(bounded, data, quick(steps=1, lr=0.0), init=first, progress=False,
+                   checkpoint=tmp_path / "bounded.ckpt")
+    recorded = torch.load(tmp_path / "bounded.ckpt", weights_only=False)["extra"]["init"]
+    assert recorded["bounded_map"]["fit_steps"] == 20 and recorded["bounded_map"]["scale"] >= 1.1
+    old = build_from_checkpoint(torch.load(first, weights_only=False))
+    torch.testing.assert_close(result.model.lift_net.state_dict(), old.lift_net.state_dict())
+    with pytest.raises(ValueError, match="holds another model"):  # other sizes: refused
+        train(tiny_model("extended", control_map="bounded", n_z=6), data, quick(), init=first,
+              progress=False)
