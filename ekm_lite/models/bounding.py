@@ -13,9 +13,12 @@ leave the box. :func:`bound_control_map` keeps such a model's lift and dynamics 
 3. a :class:`~ekm_lite.nets.BoundedControlMap` is fitted to h_z(u) / S on those states
    (mean squared error at random valid controls).
 
-Bounds and invertibility then hold for every z; what changes is the fit error, which a short
-fine-tune with the multi-step loss removes (``ekm-lite train ... --set control_map=bounded
---init CHECKPOINT``, where the checkpoint holds the autoencoder model).
+Bounds and invertibility then hold for every z; what changes is the fit error. Horizons are
+sensitive to it (a few thousandths of the bound, RMS, cost the shipped double-well model most of
+its horizon), so the swap is the start of a fine-tune with the multi-step loss, not a finished
+model: ``ekm-lite train ... --set control_map=bounded --init CHECKPOINT``, where the checkpoint
+holds the autoencoder model (chapter 4 and ``book/data/double_well_ab.json`` tell what it
+reached).
 """
 
 from __future__ import annotations
