@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from ekm_lite.data import TrajectorySet, make_windows
-from ekm_lite.evaluate import WINDOWS_PER_CHAIN, heldout_windows, horizons
+from ekm_lite.evaluate import WINDOWS_PER_CHAIN, heldout_windows, horizons, predict_windows
 from ekm_lite.pretrained import (
     PRETRAINED_DIR,
     as_stored,
@@ -18,6 +18,7 @@ from ekm_lite.pretrained import (
 
 SHIPPED = available()
 SUBSET = slice(0, 100)  # double well: the first 100 of the card's 1,000 windows, exactly
+BORDERLINE = 0.01  # a horizon may differ from its card's by one step only within 1% of eps
 
 
 def card_eps(info: dict) -> list[float]:
@@ -81,9 +82,19 @@ def test_horizons_match_the_card(system, kind):
     model = load_pretrained(system, kind)
     assert not model.training and next(model.parameters()).device.type == "cpu"
     subset, which = card_windows(system, info)
+    prediction = predict_windows(model, subset)
+    error = np.abs(prediction - subset.head[..., : prediction.shape[-1]]).max(-1)  # (B, n)
     for eps in card_eps(info):
         expected = np.asarray(info[f"horizons_eps{eps:g}"])[which]
-        np.testing.assert_array_equal(horizons(model, subset, eps), expected)
+        got = horizons(model, subset, eps)
+        # float32 rollouts differ in their last bits between CPUs and thread counts: a window
+        # may differ by one step, but only where the error sits on the tolerance's edge
+        for k in np.flatnonzero(got != expected):
+            step = min(got[k], expected[k])
+            assert abs(int(got[k]) - int(expected[k])) == 1 and \
+                abs(error[k, step] - eps) <= BORDERLINE * eps, (
+                    f"window {k}: horizon {got[k]}, card {expected[k]}, error "
+                    f"{error[k, step]:.6g} at step {step} (eps {eps:g})")
 
 
 def test_as_stored_is_what_loading_the_export_gives(tmp_path, tiny_model):
