@@ -17,6 +17,8 @@ for large beta), so u_i -> v_i is strictly increasing, its image [c_i - r_i, c_i
 The image of the valid controls is a state-dependent box inside [-1, 1]^n_u
 (:meth:`.BoundedControlMap.image`), so an optimizer constrains v to that box. The coordinates are
 transformed independently (a diagonal map): the lifted dynamics, which see all of v, couple them.
+A triangular or coupling map would couple them in the map too, but its image would no longer be
+a box, and the convex program could not bound v by bounds alone.
 """
 
 from __future__ import annotations
