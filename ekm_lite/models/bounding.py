@@ -6,11 +6,11 @@ bounds only approximately, and a map bounded by construction trained from scratc
 for the double well, close to affine in u at every state, v = a(z) + b(z) u, with offsets that
 leave the box. :func:`bound_control_map` keeps such a model's lift and dynamics and swaps its map:
 
-1. the scale S = ``margin`` x the largest |h_z(u)| over observed states and valid controls;
+1. the scale S = ``margin`` x the largest ``|h_z(u)|`` over observed states and valid controls;
 2. the dynamics read v / S instead of v: the columns of the ICNN's input weights that multiply
    v are multiplied by S, so g_new(z, v / S) = g_old(z, v) exactly, and convexity is kept (a
    linear change of variables);
-3. a :class:`~ekm_lite.nets.BoundedControlMap` is fitted to h_z(u) / S on those states
+3. a :class:`~ekm_lite.nets.BoundedControlMap` is fitted to ``h_z(u) / S`` on those states
    (mean squared error at random valid controls).
 
 Bounds and invertibility then hold for every z; what changes is the fit error. Horizons are
@@ -27,7 +27,7 @@ import time
 
 import torch
 
-from ekm_lite.models.extended import ExtendedConfig, ExtendedKoopmanModel
+from ekm_lite.models import ExtendedConfig, ExtendedKoopmanModel
 
 
 def _v_columns(model: ExtendedKoopmanModel) -> list[torch.nn.Linear]:
@@ -42,18 +42,19 @@ def bound_control_map(model: ExtendedKoopmanModel, z: torch.Tensor, steps: int =
     """A copy of an autoencoder-mapped Extended model with a map bounded by construction.
 
     Args:
-        model: an :class:`ExtendedKoopmanModel` with the "autoencoder" control map.
+        model: an :class:`~ekm_lite.models.ExtendedKoopmanModel` with the "autoencoder"
+            control map.
         z: lifted states (N, n_z) the new map is fitted on (observed states, from the model's
             own lift of training histories).
         steps, batch, lr: Adam steps, states per step and peak learning rate (cosine decay)
             of the fit.
-        margin: S is ``margin`` times the largest |h_z(u)| seen (at least 1).
+        margin: S is ``margin`` times the largest ``|h_z(u)|`` seen (at least 1).
         seed: seeds the new map's initialization and the fit's draws.
 
     Returns:
-        The new model (float32, eval mode) and a record: ``scale`` (S), and the fit's RMS and
-        worst error over 20,000 held-back draws, in units of the old v (``fit_rms``,
-        ``fit_max``), the fit's steps and its wall time (``wall_s``).
+        ``(new_model, record)``: the new model, float32 in eval mode, and a record of
+        ``scale`` (S), the fit's RMS and worst error over 20,000 held-back draws in units of the
+        old v (``fit_rms``, ``fit_max``), its steps and its wall time (``wall_s``).
 
     Raises:
         ValueError: not an Extended model with the autoencoder map, or z of the wrong shape.
