@@ -16,7 +16,9 @@ def offset_model(tiny_model):
 
 
 def test_rescaled_dynamics_give_the_old_steps_exactly(offset_model):
+    before = {k: v.clone() for k, v in offset_model.state_dict().items()}
     new, record = bound_control_map(offset_model, torch.randn(256, 8), steps=0)
+    torch.testing.assert_close(offset_model.state_dict(), before)  # the caller's model is kept
     z, v = torch.randn(64, 8), torch.rand(64, 1) * 4 - 2
     torch.testing.assert_close(new.dynamics(z, v / record["scale"]), offset_model.dynamics(z, v))
     assert record["scale"] == pytest.approx(1.1 * 1.8, rel=1e-5)  # margin x max |u + 0.8|

@@ -23,6 +23,7 @@ reached).
 
 from __future__ import annotations
 
+import copy
 import time
 
 import torch
@@ -74,7 +75,7 @@ def bound_control_map(model: ExtendedKoopmanModel, z: torch.Tensor, steps: int =
     if z.ndim != 2 or z.shape[1] != n_z:
         raise ValueError(f"z must be (N, n_z={n_z}), got {tuple(z.shape)}")
     began = time.perf_counter()
-    old = model.float().eval()
+    old = copy.deepcopy(model).float().eval()  # the caller's model is left as it was
     generator = torch.Generator().manual_seed(seed)
     draw = lambda n: torch.rand(n, n_u, generator=generator) * 2 - 1  # noqa: E731
     with torch.no_grad():
@@ -84,9 +85,10 @@ def bound_control_map(model: ExtendedKoopmanModel, z: torch.Tensor, steps: int =
         reach = max(float(reach), float(old.control_map.encode(z, draw(len(z))).abs().max()))
     scale = margin * max(1.0, reach)
 
-    torch.manual_seed(seed)
-    new = ExtendedKoopmanModel(ExtendedConfig(**{**old.config.to_dict(),
-                                                 "control_map": "bounded"}))
+    with torch.random.fork_rng():  # seeds the new map without touching the global generator
+        torch.manual_seed(seed)
+        new = ExtendedKoopmanModel(ExtendedConfig(**{**old.config.to_dict(),
+                                                     "control_map": "bounded"}))
     kept = {k: v for k, v in old.state_dict().items() if not k.startswith("control_map.")}
     new.load_state_dict(kept, strict=False)  # the new map keeps its fresh initialization
     with torch.no_grad():
