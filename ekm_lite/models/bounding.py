@@ -54,8 +54,9 @@ def bound_control_map(model: ExtendedKoopmanModel, z: torch.Tensor, steps: int =
 
     Returns:
         ``(new_model, record)``: the new model, float32 in eval mode, and a record of
-        ``scale`` (S), the fit's RMS and worst error over 20,000 held-back draws in units of the
-        old v (``fit_rms``, ``fit_max``), its steps and its wall time (``wall_s``).
+        ``scale`` (S), the fit's RMS and worst error at the first 20,000 states of ``z`` (held
+        out of the fit when ``z`` holds more than 40,000) in units of the old v (``fit_rms``,
+        ``fit_max``), its steps and its wall time (``wall_s``).
 
     Raises:
         ValueError: not an Extended model with the autoencoder map, or z of the wrong shape.
@@ -95,7 +96,7 @@ def bound_control_map(model: ExtendedKoopmanModel, z: torch.Tensor, steps: int =
         for layer in _v_columns(new):
             layer.weight[:, n_z:] *= scale  # g_new(z, v / S) = g_old(z, v)
 
-    held = z[:20_000]  # the fit is judged on these
+    held = z[:20_000]  # the fit is judged on these; held out when there are enough states
     fit = z[20_000:] if len(z) > 40_000 else z
     h = new.control_map
     optimizer = torch.optim.Adam(h.parameters(), lr=lr)
