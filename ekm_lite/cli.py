@@ -111,7 +111,7 @@ def cmd_train(args) -> None:
     torch.manual_seed(args.seed)  # the initialization; train() seeds the sampling
     model = make_model(args.model, args.config, n_y=data.y.shape[-1], n_u=data.u.shape[-1],
                        head=tuple(args.head or system.head), **overrides)
-    cfg = TrainConfig(steps=args.steps, batch=args.batch, lr=args.lr,
+    cfg = TrainConfig(steps=args.steps, batch=args.batch, lr=args.lr, warmup_steps=args.warmup,
                       rollout_start=args.rollout[0], rollout_end=args.rollout[1],
                       seed=args.seed, device=args.device, threads=args.threads,
                       cycle_weight=args.cycle_weight, bounds_weight=args.cycle_weight,
@@ -213,6 +213,8 @@ def main(argv: list[str] | None = None) -> None:
     t.add_argument("--steps", type=int, default=10_000)
     t.add_argument("--batch", type=int, default=256)
     t.add_argument("--lr", type=float, default=1e-3)
+    t.add_argument("--warmup", type=int, default=0, metavar="STEPS",
+                   help="raise the learning rate linearly over this many first steps (0: none)")
     t.add_argument("--rollout", type=int, nargs=2, default=(10, 25), metavar=("START", "END"))
     t.add_argument("--cycle-weight", type=float, default=1.0,
                    help="weight of the control map's cyclic and bound terms (extended)")

@@ -35,6 +35,10 @@ class TrainConfig:
         steps: Adam steps.
         batch: windows per step.
         lr: peak learning rate (cosine decay to ``lr * lr_final``).
+        warmup_steps: steps over which the learning rate rises linearly from ``lr /
+            warmup_steps`` to ``lr`` before its decay begins (0: none). A fine-tune (``init``
+            of :func:`train`) starts a fresh Adam whose first steps move every weight by about
+            the learning rate; a warm-up lets its moment estimates settle first.
         rollout_start, rollout_end: the curriculum of rollout lengths (the paper: 10 -> 25),
             raised linearly over the first ``curriculum_frac`` of the steps.
         cycle_weight, bounds_weight: weights of the control map's terms (extended model).
@@ -65,6 +69,7 @@ class TrainConfig:
     batch: int = 256
     lr: float = 1e-3
     lr_final: float = 0.02
+    warmup_steps: int = 0
     rollout_start: int = 10
     rollout_end: int = 25
     curriculum_frac: float = 0.7
@@ -84,6 +89,11 @@ class TrainConfig:
     eval_every: int = 0
     average_decay: float = 0.0
 
+    def __post_init__(self):
+        if not 0 <= self.warmup_steps < max(1, self.steps):
+            raise ValueError(f"warmup_steps must be in [0, steps), got {self.warmup_steps} "
+                             f"for {self.steps} steps")
+
     @property
     def total_steps(self) -> int:
         return self.steps + self.polish_steps
@@ -97,7 +107,10 @@ class TrainConfig:
     def learning_rate(self, step: int) -> float:
         if step >= self.steps:  # polishing
             return self.lr * self.lr_final
-        cosine = 0.5 * (1 + math.cos(math.pi * min(1.0, step / max(1, self.steps))))
+        if step < self.warmup_steps:  # linear warm-up, then the cosine from its end
+            return self.lr * (step + 1) / self.warmup_steps
+        step, span = step - self.warmup_steps, self.steps - self.warmup_steps
+        cosine = 0.5 * (1 + math.cos(math.pi * min(1.0, step / max(1, span))))
         return self.lr * (self.lr_final + (1 - self.lr_final) * cosine)
 
     def weights(self, step: int) -> dict[str, float]:

@@ -23,6 +23,19 @@ def test_curriculum_and_schedule():
     assert cfg.learning_rate(100) == pytest.approx(cfg.lr * cfg.lr_final)
 
 
+def test_warmup_rises_linearly_then_decays_from_the_peak():
+    cfg = TrainConfig(steps=100, lr=1e-3, warmup_steps=10)
+    rates = [cfg.learning_rate(s) for s in range(100)]
+    assert rates[:10] == pytest.approx([1e-4 * (k + 1) for k in range(10)])
+    assert rates[10] == pytest.approx(cfg.lr)  # the cosine starts where the warm-up ends
+    assert all(np.diff(rates[10:]) <= 0)
+    assert cfg.learning_rate(100) == pytest.approx(cfg.lr * cfg.lr_final)
+    assert TrainConfig(steps=100).learning_rate(0) == pytest.approx(cfg.lr)  # default: none
+    for bad in (-1, 100):
+        with pytest.raises(ValueError, match="warmup_steps must be in"):
+            TrainConfig(steps=100, warmup_steps=bad)
+
+
 @pytest.mark.parametrize("kind", ["koopman", "extended"])
 def test_training_lowers_the_loss_and_is_repeatable(data, kind, tiny_model):
     runs = [train(tiny_model(kind), data,
