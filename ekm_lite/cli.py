@@ -118,7 +118,7 @@ def cmd_train(args) -> None:
                       polish_steps=args.polish_steps, polish_weight=args.polish_weight,
                       consistency_weight=args.consistency_weight,
                       consistency_steps=args.consistency_steps, eval_every=args.eval_every,
-                      head_discount=args.head_discount,
+                      head_discount=args.head_discount, output_weight=args.output_weight,
                       average_decay=args.average_decay)
     checkpoint_dir = Path(args.checkpoint_dir or cache_dir() / "checkpoints")
     ckpt = checkpoint_dir / f"{system.name}_{args.model}.ckpt"
@@ -228,6 +228,9 @@ def main(argv: list[str] | None = None) -> None:
     t.add_argument("--head-discount", type=float, default=1.0,
                    help="weight the head error at rollout step k by this to the power k "
                         "(1: every step alike, the paper's loss)")
+    t.add_argument("--output-weight", type=float, default=1.0,
+                   help="weight of the predicted outputs in the head error against 1 for the "
+                        "other supervised quantities (1: all alike)")
     t.add_argument("--average-decay", type=float, default=0.0,
                    help="deliver an exponential moving average of the weights with this decay "
                         "per step, e.g. 0.999 (0: the last weights)")

@@ -57,6 +57,11 @@ class TrainConfig:
         head_discount: the head error at rollout step k is weighted ``head_discount ** k``
             (the weights scaled to average 1 over k = 0..n), so that early steps count more; 1:
             every step alike (the paper's loss).
+        output_weight: weight of the predicted outputs (the head's first ``n_out``
+            quantities) in the head error against 1 for every other supervised quantity, the
+            weights scaled to average 1 over the head; 1: every quantity alike. With a wide head
+            (the quadruped's 35 observations) the predicted output is otherwise a small share
+            of the loss.
         eval_every: steps between learning-curve evaluations (0: none); see :func:`train`.
         average_decay: decay of an exponential moving average of the weights
             (``torch.optim.swa_utils``), updated after every step (0: off). With it, the
@@ -86,10 +91,13 @@ class TrainConfig:
     consistency_weight: float = 0.0
     consistency_steps: int = 0
     head_discount: float = 1.0
+    output_weight: float = 1.0
     eval_every: int = 0
     average_decay: float = 0.0
 
     def __post_init__(self):
+        if not self.output_weight > 0:
+            raise ValueError(f"output_weight must be positive, got {self.output_weight}")
         if not 0 <= self.warmup_steps < max(1, self.steps):
             raise ValueError(f"warmup_steps must be in [0, steps), got {self.warmup_steps} "
                              f"for {self.steps} steps")
@@ -159,8 +167,8 @@ class WindowSampler:
 
 
 def losses(model: LiftedModel, batch, generator: torch.Generator | None = None,
-           consistency_steps: int | None = None, head_discount: float = 1.0
-           ) -> dict[str, torch.Tensor]:
+           consistency_steps: int | None = None, head_discount: float = 1.0,
+           output_weight: float = 1.0) -> dict[str, torch.Tensor]:
     """The training terms on one batch (normalized head units), each unweighted
     (:func:`objective` weights and sums them).
 
@@ -172,6 +180,8 @@ def losses(model: LiftedModel, batch, generator: torch.Generator | None = None,
             m > 0 uses m distinct k drawn at random.
         head_discount: weight ``head_discount ** k`` of the head error at step k (scaled to
             average 1); 1 weights every step alike.
+        output_weight: weight of the head's first ``n_out`` quantities (the predicted outputs)
+            against 1 for the others, scaled to average 1 over the head; 1 weights all alike.
     """
     y_hist, u_hist, u_future, head, y_future = batch
     z0 = model.lift(y_hist, u_hist)  # (B, n_z)
@@ -179,6 +189,10 @@ def losses(model: LiftedModel, batch, generator: torch.Generator | None = None,
     n_head = head.shape[-1]
     target = (head - model.head_mean) / model.head_scale  # (B, n+1, n_head)
     error = (z[..., :n_head] - target).pow(2)  # (B, n+1, n_head)
+    if output_weight != 1.0:
+        per_quantity = torch.ones(n_head, dtype=error.dtype, device=error.device)  # (n_head,)
+        per_quantity[: model.config.n_out] = output_weight
+        error = error * (per_quantity / per_quantity.mean())  # (B, n+1, n_head)
     if head_discount == 1.0:
         terms = {"head": error.mean()}
     else:
@@ -241,7 +255,8 @@ def objective(model: LiftedModel, batch, config: TrainConfig, step: int,
         ``(total, terms)``: the objective to minimize, and the unweighted terms (the log's).
     """
     consistency = config.consistency_steps if config.consistency_weight > 0 else None
-    terms = losses(model, batch, generator, consistency, config.head_discount)
+    terms = losses(model, batch, generator, consistency, config.head_discount,
+                   config.output_weight)
     return weighted_total(terms, config.weights(step)), terms
 
 

@@ -308,6 +308,28 @@ def test_head_discount_weights_early_rollout_steps(data, tiny_model):
         torch.testing.assert_close(losses(model, batch, head_discount=1e-12)["head"], step0)
 
 
+def test_output_weight_shifts_the_head_error_onto_the_predicted_outputs(data, tiny_model):
+    from ekm_lite.train import WindowSampler, losses
+
+    model = train(tiny_model("koopman"), data, quick(steps=2), progress=False).model
+    assert model.config.n_out == 1 < len(model.config.head)  # x predicted, v only supervised
+    sampler = WindowSampler(data, model.history, 6, "cpu", torch.Generator().manual_seed(0))
+    batch = sampler.sample(16, 6)
+    with torch.no_grad():
+        z0 = model.lift(batch[0], batch[1])
+        z = torch.cat([z0[:, None], model.rollout_lifted(z0, batch[2])], 1)
+        target = (batch[3] - model.head_mean) / model.head_scale
+        by_quantity = (z[..., : target.shape[-1]] - target).pow(2).mean((0, 1))  # (n_head,)
+        torch.testing.assert_close(losses(model, batch)["head"], by_quantity.mean())
+        torch.testing.assert_close(losses(model, batch, output_weight=1.0)["head"],
+                                   losses(model, batch)["head"])
+        # weights (w, 1) scaled to average 1: (2w / (w + 1), 2 / (w + 1))
+        expected = (6 * by_quantity[0] + 2 * by_quantity[1]) / 4 / 2
+        torch.testing.assert_close(losses(model, batch, output_weight=3.0)["head"], expected)
+    with pytest.raises(ValueError, match="output_weight must be positive"):
+        TrainConfig(output_weight=0.0)
+
+
 def test_init_from_the_autoencoder_model_bounds_its_map(data, tmp_path, tiny_model, monkeypatch):
     import ekm_lite.models.bounding as bounding
 
