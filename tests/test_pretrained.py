@@ -6,6 +6,7 @@ import torch
 
 from ekm_lite.data import TrajectorySet, make_windows
 from ekm_lite.evaluate import WINDOWS_PER_CHAIN, heldout_windows, horizons, predict_windows
+from ekm_lite.metrics import valid_horizon
 from ekm_lite.pretrained import (
     PRETRAINED_DIR,
     as_stored,
@@ -82,11 +83,12 @@ def test_horizons_match_the_card(system, kind):
     model = load_pretrained(system, kind)
     assert not model.training and next(model.parameters()).device.type == "cpu"
     subset, which = card_windows(system, info)
-    prediction = predict_windows(model, subset)
-    error = np.abs(prediction - subset.head[..., : prediction.shape[-1]]).max(-1)  # (B, n)
+    prediction = predict_windows(model, subset)  # one rollout for every tolerance
+    truth = subset.head[..., : prediction.shape[-1]]
+    error = np.abs(prediction - truth).max(-1)  # (B, n)
     for eps in card_eps(info):
         expected = np.asarray(info[f"horizons_eps{eps:g}"])[which]
-        got = horizons(model, subset, eps)
+        got = valid_horizon(prediction, truth, eps)
         # float32 rollouts differ in their last bits between CPUs and thread counts: a window
         # may differ by one step, but only where the error sits on the tolerance's edge
         for k in np.flatnonzero(got != expected):
