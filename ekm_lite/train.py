@@ -38,7 +38,8 @@ class TrainConfig:
         warmup_steps: steps over which the learning rate rises linearly from ``lr /
             warmup_steps`` to ``lr`` before its decay begins (0: none). A fine-tune (``init``
             of :func:`train`) starts a fresh Adam whose first steps move every weight by about
-            the learning rate; a warm-up lets its moment estimates settle first.
+            the learning rate; a warm-up lets its moment estimates settle first. (It did not
+            stop the bounded-map model's fall at rollout 60: chapter 4.2.)
         rollout_start, rollout_end: the curriculum of rollout lengths (the paper: 10 -> 25),
             raised linearly over the first ``curriculum_frac`` of the steps.
         cycle_weight, bounds_weight: weights of the control map's terms (extended model).
