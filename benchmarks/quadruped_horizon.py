@@ -14,7 +14,8 @@ from each window's saved state, joint angles off by 1e-4 and 1e-2 rad), and ever
 on ``Quadruped(deterministic_pairs=True).ceiling_windows``: windows laid out as the cards' ones
 but simulated with sorted contact pairs, so not the cards' windows. Simulating them and the
 oracle takes about 150,000 steps, about 6 minutes on one core. With ``--json`` the table, the
-rows' statistics and the command are stored (atomically) for chapter 6.
+rows' statistics, every row's horizon on every window, each window's last observed COM height
+and the command are stored (atomically) for chapter 6.
 """
 
 from __future__ import annotations
@@ -29,8 +30,8 @@ from _record import store
 
 from ekm_lite.baselines import EDMDc, HoldLast, Identity, OracleQuadruped, TimeDelay
 from ekm_lite.cli import SYSTEMS
-from ekm_lite.evaluate import horizon_table, quadruped_windows
-from ekm_lite.metrics import format_table
+from ekm_lite.evaluate import predict_windows, quadruped_windows
+from ekm_lite.metrics import format_table, horizon_stats, valid_horizon
 from ekm_lite.pretrained import LABELS, load_pretrained, shipped, training_table
 from ekm_lite.systems import Quadruped
 from ekm_lite.tables import markdown_table
@@ -69,7 +70,13 @@ def main() -> None:
         predictors[LABELS[kind]] = load_pretrained("quadruped", kind)
 
     start = time.perf_counter()
-    table = horizon_table(predictors, windows, EPS)
+    per_window = {}  # name -> eps -> (n_windows,) horizons, one prediction per predictor
+    for name, predictor in predictors.items():
+        prediction = predict_windows(predictor, windows)  # (n_windows, 120, 1)
+        truth = windows.head[..., : prediction.shape[-1]]
+        per_window[name] = {e: valid_horizon(prediction, truth, e) for e in EPS}
+    table = {name: {e: horizon_stats(h) for e, h in row.items()}
+             for name, row in per_window.items()}
     elapsed = time.perf_counter() - start
     kind = "ceiling windows, sorted contact pairs" if args.oracle else "seed 1"
     print(f"# quadruped COM-height valid horizon (eps in meters), {len(windows)} held-out "
@@ -82,8 +89,11 @@ def main() -> None:
         print("\n" + training_table("quadruped"))
     if args.json:
         rows = {name: {f"{e:g}": stats for e, stats in row.items()} for name, row in table.items()}
-        store(args.json, {"windows": len(windows), "kind": kind, "table": text, "rows": rows},
-              workers=args.workers)
+        horizons = {name: {f"{e:g}": [int(v) for v in h] for e, h in row.items()}
+                    for name, row in per_window.items()}
+        last_com = [round(float(v), 5) for v in windows.y_hist[:, -1, 0]]  # metres
+        store(args.json, {"windows": len(windows), "kind": kind, "table": text, "rows": rows,
+                          "horizons": horizons, "last_com": last_com}, workers=args.workers)
     print(f"\nprediction of all rows: {elapsed:.0f} s; {platform.processor() or platform.machine()}"
           f", torch {torch.__version__}, {torch.get_num_threads()} threads")
 
