@@ -30,8 +30,8 @@ from _record import store
 
 from ekm_lite.baselines import EDMDc, HoldLast, Identity, OracleQuadruped, TimeDelay
 from ekm_lite.cli import SYSTEMS
-from ekm_lite.evaluate import predict_windows, quadruped_windows
-from ekm_lite.metrics import format_table, horizon_stats, valid_horizon
+from ekm_lite.evaluate import quadruped_windows, window_horizons
+from ekm_lite.metrics import format_table, horizon_stats
 from ekm_lite.pretrained import LABELS, load_pretrained, shipped, training_table
 from ekm_lite.systems import Quadruped
 from ekm_lite.tables import markdown_table
@@ -70,11 +70,7 @@ def main() -> None:
         predictors[LABELS[kind]] = load_pretrained("quadruped", kind)
 
     start = time.perf_counter()
-    per_window = {}  # name -> eps -> (n_windows,) horizons, one prediction per predictor
-    for name, predictor in predictors.items():
-        prediction = predict_windows(predictor, windows)  # (n_windows, 120, 1)
-        truth = windows.head[..., : prediction.shape[-1]]
-        per_window[name] = {e: valid_horizon(prediction, truth, e) for e in EPS}
+    per_window = window_horizons(predictors, windows, EPS)  # name -> eps -> (n_windows,)
     table = {name: {e: horizon_stats(h) for e, h in row.items()}
              for name, row in per_window.items()}
     elapsed = time.perf_counter() - start

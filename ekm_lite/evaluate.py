@@ -62,15 +62,23 @@ def horizons(predictor, windows: Windows, eps: float) -> np.ndarray:
     return valid_horizon(prediction, windows.head[..., : prediction.shape[-1]], eps)
 
 
-def horizon_table(predictors: dict, windows: Windows, eps: Iterable[float] = (0.1, 0.2)
-                  ) -> dict[str, dict[float, dict[str, float]]]:
-    """``table[name][eps] = horizon_stats`` for every predictor (one prediction each)."""
-    table = {}
+def window_horizons(predictors: dict, windows: Windows, eps: Iterable[float] = (0.1, 0.2)
+                    ) -> dict[str, dict[float, np.ndarray]]:
+    """``horizons[name][eps]``: every predictor's valid horizon on every window, a (B,) int
+    array (one prediction each)."""
+    horizons = {}
     for name, predictor in predictors.items():
         prediction = predict_windows(predictor, windows)
         truth = windows.head[..., : prediction.shape[-1]]
-        table[name] = {e: horizon_stats(valid_horizon(prediction, truth, e)) for e in eps}
-    return table
+        horizons[name] = {e: valid_horizon(prediction, truth, e) for e in eps}
+    return horizons
+
+
+def horizon_table(predictors: dict, windows: Windows, eps: Iterable[float] = (0.1, 0.2)
+                  ) -> dict[str, dict[float, dict[str, float]]]:
+    """``table[name][eps] = horizon_stats`` for every predictor (one prediction each)."""
+    return {name: {e: horizon_stats(h) for e, h in row.items()}
+            for name, row in window_horizons(predictors, windows, eps).items()}
 
 
 def quadruped_windows(n_windows: int = 400, horizon: int = 120, max_history: int = 8,

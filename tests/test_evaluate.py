@@ -8,6 +8,7 @@ from ekm_lite.evaluate import (
     horizon_table,
     horizons,
     predict_windows,
+    window_horizons,
 )
 from ekm_lite.systems import DoubleWell
 from ekm_lite.systems.double_well import control_dataset
@@ -75,3 +76,10 @@ def test_exact_oracle_reaches_the_full_horizon(windows):
     table = horizon_table({"exact": exact, "off": OracleDoubleWell(0.1)}, windows, eps=(0.1,))
     assert table["exact"][0.1]["median"] == 50
     assert table["off"][0.1]["median"] < 50
+
+
+def test_window_horizons_are_each_windows_horizon(windows):
+    off = OracleDoubleWell(0.1)
+    per_window = window_horizons({"off": off}, windows, eps=(0.1, 0.2))
+    for eps in (0.1, 0.2):
+        np.testing.assert_array_equal(per_window["off"][eps], horizons(off, windows, eps))
