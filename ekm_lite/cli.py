@@ -30,7 +30,14 @@ from ekm_lite.data import TrajectorySet, Windows, cache_dir
 from ekm_lite.evaluate import heldout_windows, horizons, quadruped_windows
 from ekm_lite.metrics import horizon_stats
 from ekm_lite.models import make_model
-from ekm_lite.pretrained import PRETRAINED_DIR, as_stored, export, load_pretrained, write_checkpoint
+from ekm_lite.pretrained import (
+    LABELS,
+    PRETRAINED_DIR,
+    as_stored,
+    export,
+    load_pretrained,
+    write_checkpoint,
+)
 from ekm_lite.systems import DoubleWell, Quadruped
 from ekm_lite.systems.double_well import control_dataset
 from ekm_lite.systems.quadruped import OBSERVATIONS, upright_chains
@@ -127,8 +134,8 @@ def cmd_train(args) -> None:
     init = Path(args.init).expanduser() if args.init else None
     result = train(model, data, cfg, checkpoint=ckpt, extra={"command": command},
                    progress=not args.quiet, evaluate=learning_curve_probe(system), init=init)
-    print(f"trained {args.model} in {time.perf_counter() - start:.0f} s; last log "
-          f"{result.log[-1]}")
+    last = result.log[-1] if result.log else {}  # none for --steps 0 (a map swap alone)
+    print(f"trained {args.model} in {time.perf_counter() - start:.0f} s; last log {last}")
     if not args.export:
         return
     path = PRETRAINED_DIR / f"{system.name}_{args.model}.pt"
@@ -139,7 +146,7 @@ def cmd_train(args) -> None:
         "wall_time_complete": result.wall_time_complete,
         "hardware": f"{platform.machine()}, {os.cpu_count()} cores, "
                     f"{torch.get_num_threads()} torch threads, device {args.device}",
-        "torch": torch.__version__, "final_losses": result.log[-1],
+        "torch": torch.__version__, "final_losses": last,
         "learning_curve": result.curve,
     }
     stages = earlier_stages(ckpt)
@@ -256,12 +263,12 @@ def main(argv: list[str] | None = None) -> None:
     d.set_defaults(func=cmd_data)
     e = sub.add_parser("evaluate", help="horizons of a shipped model on held-out windows")
     e.add_argument("system", choices=SYSTEMS)
-    e.add_argument("--model", required=True, choices=("koopman", "convex", "extended"))
+    e.add_argument("--model", required=True, choices=tuple(LABELS))
     e.set_defaults(func=cmd_evaluate)
     k = sub.add_parser("checkpoint", help="write a shipped model as the training checkpoint "
                                           "its card's command wrote (to fine-tune it, --init)")
     k.add_argument("system", choices=SYSTEMS)
-    k.add_argument("--model", required=True, choices=("koopman", "convex", "extended"))
+    k.add_argument("--model", required=True, choices=tuple(LABELS))
     k.add_argument("--out", default=None, help="path (default: the one the card's command wrote)")
     k.set_defaults(func=cmd_checkpoint)
     args = parser.parse_args(argv)

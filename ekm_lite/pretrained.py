@@ -19,15 +19,27 @@ from ekm_lite.models import LiftedModel, model_from_state
 from ekm_lite.tables import markdown_table
 
 PRETRAINED_DIR = Path(__file__).parent / "pretrained"
-#: A label for each model kind, the order the tables list them in.
+#: A label for each shipped kind, the order the tables list them in. A kind is a model class
+#: ("koopman", "convex", "extended") or a variant of one: "extended_autoencoder" is the double
+#: well's Extended model with the paper's autoencoder map, the model "extended" was made from
+#: by swapping its map for one bounded by construction (chapter 4).
 LABELS = {"koopman": "traditional Koopman (deep lifting, linear dynamics)",
           "convex": "Convex Koopman (ICNN dynamics)",
-          "extended": "Extended Koopman (ICNN + control map)"}
+          "extended": "Extended Koopman (ICNN + control map)",
+          "extended_autoencoder": "Extended Koopman, the paper's autoencoder map"}
+
+
+def _split(stem: str) -> tuple[str, str]:
+    """'<system>_<kind>' -> (system, kind), the longest kind of :data:`LABELS` that ends it."""
+    for kind in sorted(LABELS, key=len, reverse=True):
+        if stem.endswith("_" + kind):
+            return stem[: -len(kind) - 1], kind
+    return tuple(stem.rsplit("_", 1))
 
 
 def available() -> list[tuple[str, str]]:
     """The (system, kind) pairs that ship with the package."""
-    return sorted(tuple(p.stem.rsplit("_", 1)) for p in PRETRAINED_DIR.glob("*.json"))
+    return sorted(_split(p.stem) for p in PRETRAINED_DIR.glob("*.json"))
 
 
 def card(system: str, kind: str) -> dict:
@@ -64,7 +76,7 @@ def load_pretrained(system: str, kind: str) -> LiftedModel:
     Args:
         system: "double_well", "double_well_control" (the control models of chapter 7) or
             "quadruped" (chapter 6); :func:`available` lists what ships.
-        kind: "koopman", "convex" or "extended".
+        kind: "koopman", "convex" or "extended", or a variant (:data:`LABELS`).
 
     Raises:
         ValueError: no such model (the message lists what exists).
@@ -117,8 +129,9 @@ def write_checkpoint(system: str, kind: str, path: Path | None = None) -> Path:
 
     Args:
         system, kind: the shipped model (:func:`available`).
-        path: where to write; default: the ``--checkpoint-dir`` of the card's command (the
-            cache's ``checkpoints`` folder without one), ``<system>_<kind>.ckpt``.
+        path: where to write; default: where the card's command wrote it, the
+            ``--checkpoint-dir`` of the command (the cache's ``checkpoints`` folder without
+            one), ``<system>_<model class>.ckpt``.
 
     Returns:
         The path written (atomically).
@@ -133,7 +146,7 @@ def write_checkpoint(system: str, kind: str, path: Path | None = None) -> Path:
         words = shlex.split(info["command"])
         folder = (Path(words[words.index("--checkpoint-dir") + 1]).expanduser()
                   if "--checkpoint-dir" in words else cache_dir() / "checkpoints")
-        path = folder / f"{system}_{kind}.ckpt"
+        path = folder / f"{system}_{info['kind']}.ckpt"  # a variant's file, as trained
     model = load_pretrained(system, kind)
     train_config = TrainConfig(**info["train_config"])
     extra = {"command": info["command"], "curve": info.get("learning_curve", []),

@@ -345,11 +345,11 @@ def _prepared(model: LiftedModel | str, data: TrajectorySet, model_config: str
 
 
 def _bounds_its_map(state: dict, model: LiftedModel) -> bool:
-    """Whether ``state`` holds ``model`` but with the autoencoder map where it has the bounded."""
+    """Whether ``state`` holds ``model`` but with the autoencoder map where it has a bounded one."""
     if state["kind"] != "extended" or model.kind != "extended":
         return False
     wanted = model.config.to_dict()
-    return (wanted["control_map"] == "bounded"
+    return (wanted["control_map"] in ("bounded", "bounded_cubic")
             and state["model_config"].get("control_map", "autoencoder") == "autoencoder"
             and {**wanted, "control_map": "autoencoder"}
             == type(model.config)(**state["model_config"]).to_dict())
@@ -359,8 +359,10 @@ def _load_init(model: LiftedModel, init: str | Path, data: TrajectorySet, seed: 
     """Load the weights of a converged run's checkpoint; what ``extra["init"]`` records of it.
 
     A checkpoint of the same Extended model with the paper's autoencoder map may start a model
-    with the bounded map: its map is swapped by :func:`ekm_lite.models.bounding.bound_control_map`
-    (fitted on 200,000 lifted training histories), and the fit is recorded under "bounded_map".
+    with a bounded map ("bounded" or "bounded_cubic"): its map is swapped by
+    :func:`ekm_lite.models.bounding.bound_control_map` (its scale read on, and for "bounded" the
+    new map fitted on, 200,000 lifted training histories), and the swap is recorded under
+    "bounded_map".
     """
     first = torch.load(init, map_location="cpu", weights_only=False)
     record = {}
@@ -369,7 +371,8 @@ def _load_init(model: LiftedModel, init: str | Path, data: TrajectorySet, seed: 
 
         old = build_from_checkpoint(first)
         z = lifted_states(old, data, 200_000, np.random.default_rng(seed))  # (200000, n_z)
-        bounded, record["bounded_map"] = bound_control_map(old, z, seed=seed)
+        bounded, record["bounded_map"] = bound_control_map(old, z, seed=seed,
+                                                           kind=model.config.control_map)
         model.load_state_dict(bounded.state_dict())
     elif holds_model(first, model):
         model.load_state_dict(delivered_weights(first))
@@ -492,7 +495,7 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
         init: a checkpoint of a converged run to start from (fine-tuning): its weights, not
             its optimizer or schedule. Its command, steps and wall time are kept in ``extra``
             under "init", so a card tells both stages. Ignored when resuming. An Extended
-            model with ``control_map="bounded"`` may start from the same model with the
+            model with a bounded ``control_map`` may start from the same model with the
             autoencoder map: the map is swapped first (:mod:`ekm_lite.models.bounding`).
         evaluate: called on the model (in eval mode, without gradients) every
             ``config.eval_every`` steps and at the end; its numbers, with the step and the

@@ -39,7 +39,21 @@ def test_the_new_map_is_bounded_and_invertible_and_fits_the_old_one(offset_model
     assert step_error.abs().max() < 0.05
 
 
+def test_the_cubic_map_carries_the_old_encoder_over_without_a_fit(offset_model):
+    new, record = bound_control_map(offset_model, torch.randn(256, 8), kind="bounded_cubic")
+    assert new.config.control_map == "bounded_cubic" and record["fit_steps"] == 0
+    # u + 0.8 is affine in u: the cubic through its four knots is the old map itself
+    assert record["fit_max"] < 1e-5
+    z, u = torch.randn(256, 8), torch.rand(256, 1) * 2 - 1
+    torch.testing.assert_close(new.step_normalized(z, u), offset_model.step_normalized(z, u))
+    far = torch.randn(512, 8) * 10
+    v = new.control_map.encode(far, torch.rand(512, 1) * 2 - 1)
+    assert v.abs().max() <= 1
+
+
 def test_bounding_refuses_what_it_cannot_convert(tiny_model):
+    with pytest.raises(ValueError, match="unknown kind 'spline'"):
+        bound_control_map(tiny_model("extended"), torch.randn(4, 8), kind="spline")
     with pytest.raises(ValueError, match="autoencoder"):
         bound_control_map(tiny_model("convex"), torch.randn(4, 8))
     with pytest.raises(ValueError, match="autoencoder"):

@@ -100,8 +100,9 @@ def test_extended_exposes_its_control_map(tiny_model):
     assert model.v_bounds == (-1.0, 1.0)
 
 
-def test_a_bounded_map_is_inverse_and_in_the_v_box_for_any_weights(tiny_model):
-    model = tiny_model("extended", control_map="bounded")
+@pytest.mark.parametrize("kind", ["bounded", "bounded_cubic"])
+def test_a_bounded_map_is_inverse_and_in_the_v_box_for_any_weights(tiny_model, kind):
+    model = tiny_model("extended", control_map=kind)
     h = model.control_map
     _perturb(h)
     z, u = torch.randn(256, 8), torch.rand(256, 1) * 2 - 1

@@ -80,20 +80,22 @@ def test_control_map_learns_a_bounded_round_trip():
     assert before["cycle_u"] > 1e-3 and err < 0.05
 
 
-def _randomized_bounded_map(n_u: int, seed: int = 0, scale: float = 3.0):
-    from ekm_lite.nets import BoundedControlMap
+def _randomized_bounded_map(n_u: int, seed: int = 0, scale: float = 3.0, kind: str = "tanh"):
+    from ekm_lite.nets import BoundedControlMap, CubicBoundedMap
 
     torch.manual_seed(seed)
-    h = BoundedControlMap(n_z=5, n_u=n_u, width=16, depth=2)
+    cls = {"tanh": BoundedControlMap, "cubic": CubicBoundedMap}[kind]
+    h = cls(n_z=5, n_u=n_u, width=16, depth=2)
     with torch.no_grad():  # far from the identity start: large, random parameters
         for p in h.parameters():
             p.normal_(0.0, scale / max(1, p.shape[-1]) ** 0.5 if p.ndim > 1 else scale)
     return h
 
 
+@pytest.mark.parametrize("kind", ["tanh", "cubic"])
 @pytest.mark.parametrize("n_u", [1, 3])
-def test_bounded_map_is_exactly_invertible_and_in_the_box_for_any_weights(n_u):
-    h = _randomized_bounded_map(n_u)
+def test_bounded_map_is_exactly_invertible_and_in_the_box_for_any_weights(n_u, kind):
+    h = _randomized_bounded_map(n_u, kind=kind)
     z = torch.randn(2000, 5) * 3
     u = torch.rand(2000, n_u) * 2 - 1
     with torch.no_grad():
@@ -119,15 +121,53 @@ def test_bounded_map_is_increasing_in_each_control_and_differentiable():
     assert torch.autograd.gradcheck(lambda a, b: h.decode(a, h.encode(a, b)), (zz, u))
 
 
+def test_cubic_map_is_increasing_differentiable_and_starts_as_the_identity():
+    from ekm_lite.nets import CubicBoundedMap
+
+    h = _randomized_bounded_map(1, kind="cubic").double()
+    z = torch.randn(50, 5, dtype=torch.float64) * 3
+    grid = torch.linspace(-1, 1, 101, dtype=torch.float64)
+    v = torch.stack([h.encode(z, g.expand(50, 1)) for g in grid], 1)  # (50, 101, 1)
+    assert bool((v.diff(dim=1) > 0).all())
+    c, r, a, b = h.parts(z)
+    assert bool((a.abs() == 0.24).any() | (r == 0.01).any())  # the clipping is exercised
+    u = (torch.rand(6, 1, dtype=torch.float64) * 1.8 - 0.9).requires_grad_()
+    zz = torch.randn(6, 5, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda a, b: h.encode(a, b), (zz, u))
+    fresh = CubicBoundedMap(n_z=5, n_u=2, width=16)
+    u = torch.rand(8, 2) * 2 - 1
+    torch.testing.assert_close(fresh.encode(torch.randn(8, 5), u), u)
+
+
+def test_cubic_map_goes_through_its_encoder_at_the_four_knots():
+    from ekm_lite.nets import CubicBoundedMap
+
+    torch.manual_seed(0)
+    h = CubicBoundedMap(n_z=5, n_u=2, width=16).double()
+    with torch.no_grad():  # a bent encoder of half gain: no parameter needs clipping
+        h.gain.fill_(0.5)
+        h.encoder.out.weight.normal_(0.0, 0.05)
+    z = torch.randn(64, 5, dtype=torch.float64)
+    with torch.no_grad():
+        c, r, a, b = h.parts(z)
+    assert bool(((a.abs() < 0.24) & (b.abs() < 0.24) & (r > 0.01) & (c.abs() + r < 1)).all())
+    assert float(a.abs().max()) > 1e-3  # and the map is not simply affine
+    with torch.no_grad():
+        for s, value in zip((-1.0, 0.0, 0.5, 1.0), h.knot_values(z), strict=True):
+            u = torch.full((64, 2), s, dtype=torch.float64)
+            torch.testing.assert_close(h.encode(z, u), value)
+
+
 def test_control_map_errors_cover_the_whole_box_and_read_a_bounded_map_as_exact(tiny_model):
     from ekm_lite.models import make_model
     from ekm_lite.systems import DoubleWell
     from ekm_lite.train import control_map_errors
 
     data = DoubleWell().dataset(n_steps=2_000, n_chains=2, seed=3, progress=False, cache=False)
-    model = tiny_model("extended", control_map="bounded")
-    model.set_normalization(data.y, -5.0, 5.0, data.head)
-    errors = control_map_errors(model, data, n=64)
-    assert errors["roundtrip_u_max_pct"] < 0.05 and errors["out_of_bounds_max_pct"] == 0
+    for kind in ("bounded", "bounded_cubic"):
+        model = tiny_model("extended", control_map=kind)
+        model.set_normalization(data.y, -5.0, 5.0, data.head)
+        errors = control_map_errors(model, data, n=64)
+        assert errors["roundtrip_u_max_pct"] < 0.05 and errors["out_of_bounds_max_pct"] == 0
     with pytest.raises(ValueError, match="unknown control_map"):
         make_model("extended", "small", control_map="spline")

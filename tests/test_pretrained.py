@@ -139,3 +139,18 @@ def test_a_shipped_model_rebuilt_as_a_checkpoint_predicts_the_same(tmp_path):
     stages = earlier_stages(child)
     assert [s["command"] for s in stages[1:]] == [s["command"] for s in
                                                   info.get("earlier_stages", [])]
+
+
+def test_a_variant_is_named_by_its_kind_and_rebuilt_where_its_command_wrote_it(tmp_path,
+                                                                               monkeypatch):
+    from ekm_lite import pretrained
+
+    assert pretrained._split("double_well_extended_autoencoder") == ("double_well",
+                                                                     "extended_autoencoder")
+    assert pretrained._split("double_well_control_convex") == ("double_well_control", "convex")
+    info = card("double_well", "extended_autoencoder")
+    assert info["kind"] == "extended" and info["model_config"]["control_map"] == "autoencoder"
+    monkeypatch.setattr(pretrained, "card", lambda system, kind: {
+        **info, "command": f"ekm-lite train double-well --checkpoint-dir {tmp_path}"})
+    path = pretrained.write_checkpoint("double_well", "extended_autoencoder")
+    assert path == tmp_path / "double_well_extended.ckpt"  # the model class's file name

@@ -335,7 +335,8 @@ def test_init_from_the_autoencoder_model_bounds_its_map(data, tmp_path, tiny_mod
 
     fit = bounding.bound_control_map
     monkeypatch.setattr(bounding, "bound_control_map",
-                        lambda model, z, seed: fit(model, z[:2048], steps=20, batch=64, seed=seed))
+                        lambda model, z, seed, kind: fit(model, z[:2048], steps=20, batch=64,
+                                                         seed=seed, kind=kind))
     first = tmp_path / "autoencoder.ckpt"
     train(tiny_model("extended"), data, quick(steps=10), checkpoint=first, progress=False)
     bounded = tiny_model("extended", control_map="bounded")
@@ -348,3 +349,10 @@ def test_init_from_the_autoencoder_model_bounds_its_map(data, tmp_path, tiny_mod
     with pytest.raises(ValueError, match="holds another model"):  # other sizes: refused
         train(tiny_model("extended", control_map="bounded", n_z=6), data, quick(), init=first,
               progress=False)
+    cubic = train(tiny_model("extended", control_map="bounded_cubic"), data, quick(steps=0),
+                  init=first, progress=False, checkpoint=tmp_path / "cubic.ckpt")  # the swap alone
+    recorded = torch.load(tmp_path / "cubic.ckpt", weights_only=False)["extra"]["init"]
+    assert recorded["bounded_map"]["kind"] == "bounded_cubic"
+    assert recorded["bounded_map"]["fit_steps"] == 0  # the old encoder is carried over
+    torch.testing.assert_close(cubic.model.control_map.encoder.state_dict(),
+                               old.control_map.encoder.state_dict())

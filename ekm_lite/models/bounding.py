@@ -1,24 +1,32 @@
 """Give a trained Extended Koopman model a control map that is bounded by construction.
 
 The paper's control map (an encoder and a decoder trained to be inverse and in range) holds its
-bounds only approximately, and a map bounded by construction trained from scratch
-(:class:`ekm_lite.nets.BoundedControlMap`) reaches far shorter horizons. A trained encoder is,
-for the double well, close to affine in u at every state, v = a(z) + b(z) u, with offsets that
-leave the box. :func:`bound_control_map` keeps such a model's lift and dynamics and swaps its map:
+bounds only approximately, and a map bounded by construction trained from scratch reaches far
+shorter horizons. A trained encoder is, for the double well, close to affine in u at every
+state, v = a(z) + b(z) u, with offsets that leave the box. :func:`bound_control_map` keeps such
+a model's lift and dynamics and swaps its map:
 
 1. the scale S = ``margin`` x the largest ``|h_z(u)|`` over observed states and valid controls;
 2. the dynamics read v / S instead of v: the columns of the ICNN's input weights that multiply
    v are multiplied by S, so g_new(z, v / S) = g_old(z, v) exactly, and convexity is kept (a
    linear change of variables);
-3. a :class:`~ekm_lite.nets.BoundedControlMap` is fitted to ``h_z(u) / S`` on those states
-   (mean squared error at random valid controls).
+3. the new map stands in for ``h_z(u) / S``:
 
-Bounds and invertibility then hold for every z; what changes is the fit error. Horizons are
-sensitive to it (a few thousandths of the bound, RMS, cost the shipped double-well model most of
-its horizon), so the swap is the start of a fine-tune with the multi-step loss, not a finished
-model: ``ekm-lite train ... --set control_map=bounded --init CHECKPOINT``, where the checkpoint
-holds the autoencoder model (chapter 4 and ``book/data/double_well_ab.json`` tell what it
-reached).
+   - ``kind="bounded_cubic"`` (:class:`~ekm_lite.nets.CubicBoundedMap`): the old encoder is
+     copied into the new map's, with gain 1 / S, so the new map is the cubic in u through the
+     old map's values at u = -1, 0, 1/2 and 1. Nothing is fitted; the map changes only by the
+     old encoder's departure from a cubic (at most about 1e-4 of the bound for the shipped
+     double-well model, whose horizon on the first 300 held-out windows goes from 94 to 92.5
+     at eps 0.1, before any fine-tune);
+   - ``kind="bounded"`` (:class:`~ekm_lite.nets.BoundedControlMap`): a new network is fitted
+     to it (mean squared error at random valid controls). The fit misses by a few thousandths
+     of the bound, RMS, and that costs most of the shipped model's horizon, so the swap is the
+     start of a long fine-tune with the multi-step loss.
+
+Bounds and invertibility then hold for every z. ``ekm-lite train ... --set
+control_map=bounded_cubic --init CHECKPOINT`` (or ``bounded``), where the checkpoint holds the
+autoencoder model, swaps the map and fine-tunes (chapter 4 and ``book/data/double_well_ab.json``
+tell what each reached).
 """
 
 from __future__ import annotations
@@ -30,6 +38,8 @@ import torch
 
 from ekm_lite.models import ExtendedConfig, ExtendedKoopmanModel
 
+BOUNDED_KINDS = ("bounded", "bounded_cubic")  # the maps bound_control_map can put in
+
 
 def _v_columns(model: ExtendedKoopmanModel) -> list[torch.nn.Linear]:
     """The ICNN's input layers: each one reads [z, v]."""
@@ -38,40 +48,47 @@ def _v_columns(model: ExtendedKoopmanModel) -> list[torch.nn.Linear]:
 
 
 def bound_control_map(model: ExtendedKoopmanModel, z: torch.Tensor, steps: int = 15_000,
-                      batch: int = 4096, lr: float = 2e-3, margin: float = 1.1, seed: int = 0
-                      ) -> tuple[ExtendedKoopmanModel, dict[str, float]]:
+                      batch: int = 4096, lr: float = 2e-3, margin: float = 1.1, seed: int = 0,
+                      kind: str = "bounded") -> tuple[ExtendedKoopmanModel, dict[str, float]]:
     """A copy of an autoencoder-mapped Extended model with a map bounded by construction.
 
     Args:
         model: an :class:`~ekm_lite.models.ExtendedKoopmanModel` with the "autoencoder"
             control map.
-        z: lifted states (N, n_z) the new map is fitted on (observed states, from the model's
-            own lift of training histories).
+        z: lifted states (N, n_z): the scale S is read on them and, for ``kind="bounded"``,
+            the new map is fitted on them (observed states, from the model's own lift of
+            training histories).
         steps, batch, lr: Adam steps, states per step and peak learning rate (cosine decay)
-            of the fit.
+            of the fit (``kind="bounded"`` only).
         margin: S is ``margin`` times the largest ``|h_z(u)|`` seen (at least 1).
         seed: seeds the new map's initialization and the fit's draws.
+        kind: "bounded_cubic" (the old encoder carried over, nothing fitted) or "bounded" (a
+            new map fitted).
 
     Returns:
         ``(new_model, record)``: the new model, float32 in eval mode, and a record of
-        ``scale`` (S), the fit's RMS and worst error at the first 20,000 states of ``z`` (held
-        out of the fit when ``z`` holds more than 40,000) in units of the old v (``fit_rms``,
-        ``fit_max``), its steps and its wall time (``wall_s``).
+        ``kind``, ``scale`` (S), the new map's RMS and worst error against the old one at the
+        first 20,000 states of ``z`` (held out of the fit when ``z`` holds more than 40,000)
+        in units of the old v (``fit_rms``, ``fit_max``), its fit steps and its wall time
+        (``wall_s``).
 
     Raises:
-        ValueError: not an Extended model with the autoencoder map, or z of the wrong shape.
+        ValueError: not an Extended model with the autoencoder map, an unknown kind, or z of
+            the wrong shape.
 
     Example:
         >>> from ekm_lite.models import make_model
         >>> old = make_model("extended", n_z=4, lift_width=8, lift_depth=1, icnn_width=8,
         ...                  map_width=8)
-        >>> new, record = bound_control_map(old, torch.randn(64, 4), steps=10, batch=16)
-        >>> new.config.control_map, record["scale"] >= 1
-        ('bounded', True)
+        >>> new, record = bound_control_map(old, torch.randn(64, 4), kind="bounded_cubic")
+        >>> new.config.control_map, record["scale"] >= 1, record["fit_steps"]
+        ('bounded_cubic', True, 0)
     """
     if not isinstance(model, ExtendedKoopmanModel) or model.config.control_map != "autoencoder":
         raise ValueError("bound_control_map needs an Extended model with the 'autoencoder' "
                          f"control map, got {type(model).__name__}")
+    if kind not in BOUNDED_KINDS:
+        raise ValueError(f"unknown kind {kind!r}; choose from {sorted(BOUNDED_KINDS)}")
     n_z, n_u = model.config.n_z, model.config.n_u
     if z.ndim != 2 or z.shape[1] != n_z:
         raise ValueError(f"z must be (N, n_z={n_z}), got {tuple(z.shape)}")
@@ -89,32 +106,43 @@ def bound_control_map(model: ExtendedKoopmanModel, z: torch.Tensor, steps: int =
     with torch.random.fork_rng():  # seeds the new map without touching the global generator
         torch.manual_seed(seed)
         new = ExtendedKoopmanModel(ExtendedConfig(**{**old.config.to_dict(),
-                                                     "control_map": "bounded"}))
+                                                     "control_map": kind}))
     kept = {k: v for k, v in old.state_dict().items() if not k.startswith("control_map.")}
     new.load_state_dict(kept, strict=False)  # the new map keeps its fresh initialization
     with torch.no_grad():
         for layer in _v_columns(new):
             layer.weight[:, n_z:] *= scale  # g_new(z, v / S) = g_old(z, v)
 
-    held = z[:20_000]  # the fit is judged on these; held out when there are enough states
-    fit = z[20_000:] if len(z) > 40_000 else z
+    held = z[:20_000]  # the new map is judged on these; held out when there are enough states
     h = new.control_map
+    if kind == "bounded_cubic":
+        h.encoder.load_state_dict(old.control_map.encoder.state_dict())
+        h.gain.fill_(1.0 / scale)
+        steps = 0
+    else:
+        _fit(h, old.control_map, z[20_000:] if len(z) > 40_000 else z, scale, steps, batch, lr,
+             draw, generator)
+    with torch.no_grad():
+        ub = draw(len(held))
+        error = (h.encode(held, ub) * scale - old.control_map.encode(held, ub)).abs()
+    record = {"kind": kind, "scale": scale, "fit_rms": float(error.pow(2).mean().sqrt()),
+              "fit_max": float(error.max()), "fit_steps": steps,
+              "wall_s": round(time.perf_counter() - began, 1)}
+    return new.eval(), record
+
+
+def _fit(h, target_map, z: torch.Tensor, scale: float, steps: int, batch: int, lr: float,
+         draw, generator: torch.Generator) -> None:
+    """Fit the map ``h`` to ``target_map.encode / scale`` on the states ``z`` (Adam, cosine)."""
     optimizer = torch.optim.Adam(h.parameters(), lr=lr)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, max(steps, 1), lr * 1e-3)
     for _ in range(steps):
-        zb = fit[torch.randint(len(fit), (batch,), generator=generator)]  # (batch, n_z)
+        zb = z[torch.randint(len(z), (batch,), generator=generator)]  # (batch, n_z)
         ub = draw(batch)  # (batch, n_u)
         with torch.no_grad():
-            target = old.control_map.encode(zb, ub) / scale  # (batch, n_u)
+            target = target_map.encode(zb, ub) / scale  # (batch, n_u)
         loss = (h.encode(zb, ub) - target).pow(2).mean()
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
         schedule.step()
-    with torch.no_grad():
-        ub = draw(len(held))
-        error = (h.encode(held, ub) * scale - old.control_map.encode(held, ub)).abs()
-    record = {"scale": scale, "fit_rms": float(error.pow(2).mean().sqrt()),
-              "fit_max": float(error.max()), "fit_steps": steps,
-              "wall_s": round(time.perf_counter() - began, 1)}
-    return new.eval(), record

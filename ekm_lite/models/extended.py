@@ -10,8 +10,9 @@ from ekm_lite.models.base import LiftedModel
 from ekm_lite.models.convex import ConvexConfig, ConvexDynamics
 from ekm_lite.nets.bounded_map import BoundedControlMap
 from ekm_lite.nets.control_map import ControlMap
+from ekm_lite.nets.cubic_map import CubicBoundedMap
 
-CONTROL_MAPS = ("autoencoder", "bounded")
+CONTROL_MAPS = ("autoencoder", "bounded", "bounded_cubic")
 
 
 @dataclass
@@ -24,8 +25,10 @@ class ExtendedConfig(ConvexConfig):
             of the box onto itself); False lets the image of the controls shift with z (see
             :mod:`ekm_lite.nets.control_map`). Used by the "autoencoder" map only.
         control_map: "autoencoder" (the paper's: encoder and decoder trained to be inverse
-            and in range) or "bounded" (:mod:`ekm_lite.nets.bounded_map`: exactly invertible
-            and inside the box by construction).
+            and in range), "bounded" (:mod:`ekm_lite.nets.bounded_map`: exactly invertible
+            and inside the box by construction) or "bounded_cubic"
+            (:mod:`ekm_lite.nets.cubic_map`: the same guarantees, cubic in each control and
+            read off an encoder network, so a trained autoencoder model keeps its encoder).
     """
 
     map_width: int = 512
@@ -60,9 +63,8 @@ class ExtendedKoopmanModel(LiftedModel):
     (the model's own steps never call it; an optimizer maps its plan back with it). The box v
     lies in is the model's :attr:`v_bounds` ([-1, 1] in every coordinate), not an attribute of
     the control map; a map may reach only part of it for a given z (with
-    ``bound_decoder=False``, or the "bounded" map, whose
-    :meth:`~ekm_lite.nets.BoundedControlMap.image` gives that part). ``dynamics(z, v)`` is
-    convex in (z, v).
+    ``bound_decoder=False``, or the maps bounded by construction, whose ``image(z)`` gives
+    that part). ``dynamics(z, v)`` is convex in (z, v).
     """
 
     kind = "extended"
@@ -74,6 +76,9 @@ class ExtendedKoopmanModel(LiftedModel):
         if config.control_map == "bounded":
             self.control_map = BoundedControlMap(config.n_z, config.n_u, config.map_width,
                                                  config.map_depth)
+        elif config.control_map == "bounded_cubic":
+            self.control_map = CubicBoundedMap(config.n_z, config.n_u, config.map_width,
+                                               config.map_depth)
         else:
             self.control_map = ControlMap(config.n_z, config.n_u, config.map_width,
                                           config.map_depth, config.bound_decoder)
