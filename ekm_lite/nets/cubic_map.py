@@ -4,11 +4,11 @@ For each control coordinate i, given the lifted state z, ::
 
     v_i = c_i(z) + r_i(z) psi(u_i; a_i(z), b_i(z)),   psi(u; a, b) = u + a (u^2 - 1) + b (u^3 - u).
 
-psi(-1) = -1, psi(1) = 1 and psi'(u) = 1 + 2 a u + b (3 u^2 - 1) >= 1 - 2 |a| - 2 |b|, so with
-|a|, |b| <= ``A_MAX`` (0.24) psi is strictly increasing on [-1, 1] (psi' >= 0.04) and maps it onto
-itself; with |c| + r <= 1 and r >= ``R_MIN`` every control's image [c - r, c + r] lies in
-[-1, 1], for every z and any weights. The inverse is the root of a monotone cubic, found by
-bisection to float precision.
+psi(-1) = -1, psi(1) = 1 and psi'(u) = 1 + 2 a u + b (3 u^2 - 1) >= 1 - 2 abs(a) - 2 abs(b), so
+with abs(a), abs(b) <= ``A_MAX`` (0.24) psi is strictly increasing on [-1, 1] (psi' >= 0.04) and
+maps it onto itself; with abs(c) + r <= 1 and r >= ``R_MIN`` every control's image [c - r, c + r]
+lies in [-1, 1], for every z and any weights. The inverse is the root of a monotone cubic, found
+by bisection to float precision.
 
 The four parameters are not a network's raw outputs. They are read off an encoder
 e(z, u) = gain (u + f(z, u)), f a residual network of (z, u) as in the paper's map, at four
@@ -17,7 +17,7 @@ u = 1/2 gives b; then each is clipped into the valid set. So the map is the cubi
 values of an encoder, made valid. That is what lets a trained autoencoder model keep its
 encoder: :func:`ekm_lite.models.bounding.bound_control_map` with ``kind="bounded_cubic"`` copies
 it into f (gain 1 / S, S its reach), and the map changes only by the encoder's departure from
-a cubic in u (at most 1e-4 of the bound for the shipped double-well model), with no fit.
+a cubic in u (at most 1.6e-4 of the bound for the shipped double-well model), with no fit.
 """
 
 from __future__ import annotations
