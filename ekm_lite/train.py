@@ -349,7 +349,7 @@ def _bounds_its_map(state: dict, model: LiftedModel) -> bool:
     if state["kind"] != "extended" or model.kind != "extended":
         return False
     wanted = model.config.to_dict()
-    return (wanted["control_map"] in ("bounded", "bounded_cubic")
+    return (wanted["control_map"] != "autoencoder"  # one of the maps bounded by construction
             and state["model_config"].get("control_map", "autoencoder") == "autoencoder"
             and {**wanted, "control_map": "autoencoder"}
             == type(model.config)(**state["model_config"]).to_dict())

@@ -37,8 +37,9 @@ import time
 import torch
 
 from ekm_lite.models import ExtendedConfig, ExtendedKoopmanModel
+from ekm_lite.models.extended import CONTROL_MAPS
 
-BOUNDED_KINDS = ("bounded", "bounded_cubic")  # the maps bound_control_map can put in
+BOUNDED_KINDS = tuple(k for k in CONTROL_MAPS if k != "autoencoder")  # what it can put in
 
 
 def _v_columns(model: ExtendedKoopmanModel) -> list[torch.nn.Linear]:
