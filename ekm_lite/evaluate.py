@@ -66,12 +66,12 @@ def window_horizons(predictors: dict, windows: Windows, eps: Iterable[float] = (
                     ) -> dict[str, dict[float, np.ndarray]]:
     """``horizons[name][eps]``: every predictor's valid horizon on every window, a (B,) int
     array (one prediction each)."""
-    horizons = {}
+    per_window = {}  # not "horizons": that is the one-predictor function above
     for name, predictor in predictors.items():
         prediction = predict_windows(predictor, windows)
         truth = windows.head[..., : prediction.shape[-1]]
-        horizons[name] = {e: valid_horizon(prediction, truth, e) for e in eps}
-    return horizons
+        per_window[name] = {e: valid_horizon(prediction, truth, e) for e in eps}
+    return per_window
 
 
 def horizon_table(predictors: dict, windows: Windows, eps: Iterable[float] = (0.1, 0.2)
