@@ -45,9 +45,16 @@ def measure(checkpoint: Path) -> dict:
         "wall_s": round(state["wall_time"] or float("nan"), 1),
         **{f"median_{100 * e:g}cm": d.horizon[e]["median"] for e in EPS},
         "lift_error_median": lift,
-        "error_median_at": {str(k): float(d.error_median[k - 1]) for k in STEPS},
+        # a diverged model's error is stored as None (JSON null), not NaN
+        "error_median_at": {str(k): float(d.error_median[k - 1])
+                            if np.isfinite(d.error_median[k - 1]) else None for k in STEPS},
         "curve": state["extra"].get("curve", []),
     }
+
+
+def _cm(error: float | None) -> str:
+    """An error in meters as centimetres; None (a diverged model) as 'inf'."""
+    return "inf" if error is None else f"{100 * error:.1f}"
 
 
 def table(rows: list[dict]) -> str:
@@ -56,7 +63,7 @@ def table(rows: list[dict]) -> str:
          "median COM error (cm) at " + " / ".join(map(str, STEPS)), "wall (min)"],
         [[r["name"], r["lever"], r["baseline"], r["history"], f"{r['steps']:,}",
           *(f"{r[f'median_{100 * e:g}cm']:g}" for e in EPS),
-          " / ".join(f"{100 * r['error_median_at'][str(k)]:.1f}" for k in STEPS),
+          " / ".join(_cm(r["error_median_at"][str(k)]) for k in STEPS),
           f"{r['wall_s'] / 60:.0f}"] for r in rows])
 
 
