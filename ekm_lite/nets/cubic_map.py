@@ -17,7 +17,7 @@ u = 1/2 gives b; then each is clipped into the valid set. So the map is the cubi
 values of an encoder, made valid. That is what lets a trained autoencoder model keep its
 encoder: :func:`ekm_lite.models.bounding.bound_control_map` with ``kind="bounded_cubic"`` copies
 it into f (gain 1 / S, S its reach), and the map changes only by the encoder's departure from
-a cubic in u (at most 1.6e-4 of the bound for the shipped double-well model), with no fit.
+a cubic in u (at most 1.6e-4 of the bound for the first double-well chain's model), with no fit.
 """
 
 from __future__ import annotations
