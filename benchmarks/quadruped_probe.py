@@ -2,6 +2,7 @@
 
     python benchmarks/quadruped_probe.py                   # one step ahead, about 6 minutes
     python benchmarks/quadruped_probe.py --ahead 1 10 --json book/data/quadruped_probe.json
+    python benchmarks/quadruped_probe.py --structures mlp --toe-heights both   # with / without
 
 Before blaming a lifted model for its horizon, ask what any predictor of the same inputs can
 do. Each probe maps the last two observations (normalized) and the next ``k`` controls to the
@@ -16,7 +17,14 @@ the controls may enter:
 - ``linear in u``: a(y) + B u with a constant B, as in a Koopman model's one step
   (z' = A z + B u, with the lift's features of y in z).
 
-Time: each probe is 4,000 steps of 1,024 windows on one thread, about 2 minutes.
+Each row also gives the error on 20,000 training transitions: a probe whose training error
+is as large as its held-out error is underfitting (short of capacity or of steps), not short
+of data. ``--toe-heights`` adds to every observation the heights of the four toes above the
+plane (forward kinematics of the base height, up axis and joint angles, by PyBullet): the
+contacts hinge on them, and a network must otherwise learn them from the joint angles.
+
+Time: each probe is 4,000 steps of 1,024 windows on one thread, about 2 minutes (the toe
+heights of the 500,000 training states: about 40 s more).
 """
 
 from __future__ import annotations
@@ -32,10 +40,34 @@ from torch import nn
 
 from ekm_lite.evaluate import quadruped_windows
 from ekm_lite.systems import Quadruped
+from ekm_lite.systems.quadruped import ACTUATED, OBSERVATIONS
 from ekm_lite.tables import markdown_table
 
 SCALE = 0.05  # m: the target (COM change) is fitted in these units
 STRUCTURES = ("mlp", "bilinear", "linear in u")
+TOES = (3, 7, 11, 15)  # the toe links of the four legs
+
+
+def toe_heights(y: np.ndarray) -> np.ndarray:
+    """(..., 35) observations -> (..., 4) heights of the toe links' frames above the plane.
+
+    A toe's height is the base height plus the up axis (body coordinates) dotted with the toe's
+    position in the body frame, which the joint angles alone fix.
+    """
+    client, robot, _ = Quadruped().connect()
+    client.resetBasePositionAndOrientation(robot, [0, 0, 0], [0, 0, 0, 1])
+    flat = y.reshape(-1, y.shape[-1]).astype(np.float64)
+    angles = flat[:, [OBSERVATIONS.index(f"q{j}") for j in ACTUATED]]
+    in_body = np.empty((len(flat), len(TOES), 3))
+    for n, q in enumerate(angles):
+        for j, angle in zip(ACTUATED, q, strict=True):
+            client.resetJointState(robot, j, float(angle))
+        links = client.getLinkStates(robot, list(TOES), computeForwardKinematics=1)
+        in_body[n] = [link[4] for link in links]  # world frame = body frame here
+    client.disconnect()
+    up = flat[:, [OBSERVATIONS.index(f"up_{a}") for a in "xyz"]]
+    height = flat[:, [OBSERVATIONS.index("base_height")]] + np.einsum("nk,nik->ni", up, in_body)
+    return height.reshape(*y.shape[:-1], len(TOES)).astype(np.float32)
 
 
 class Probe(nn.Module):
@@ -67,12 +99,15 @@ class Probe(nn.Module):
         return out[:, 0] + self.B(u)[:, 0]
 
 
-def fit(structure: str, ahead: int, steps: int, seed: int = 0) -> dict:
-    """Train one probe and score it on the held-out windows."""
+def fit(structure: str, ahead: int, steps: int, seed: int = 0, toes: bool = False) -> dict:
+    """Train one probe and score it on the held-out windows (and on training transitions)."""
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     data = Quadruped().dataset(progress=False)
     y, u = data.y, data.u  # (C, L+1, n_y), (C, L, n_u)
+    start = time.perf_counter()
+    if toes:
+        y = np.concatenate([y, toe_heights(y)], -1)  # (C, L+1, n_y + 4)
     flat = y.reshape(-1, y.shape[-1])
     mean, std = flat.mean(0), flat.std(0) + 1e-8
     t = lambda a: torch.as_tensor(a, dtype=torch.float32)  # noqa: E731
@@ -83,7 +118,6 @@ def fit(structure: str, ahead: int, steps: int, seed: int = 0) -> dict:
 
     probe = Probe(structure, y.shape[-1], u.shape[-1] * ahead)
     optimizer = torch.optim.Adam(probe.parameters(), 1e-3)
-    start = time.perf_counter()
     chains, length = u.shape[:2]
     for step in range(steps):
         if step == int(0.75 * steps):
@@ -97,14 +131,25 @@ def fit(structure: str, ahead: int, steps: int, seed: int = 0) -> dict:
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
-    windows = quadruped_windows()
+    c = rng.integers(chains, size=20_000)  # training transitions, for the training error
+    s = rng.integers(1, length - ahead + 1, size=20_000)
     with torch.no_grad():
-        change = probe(*inputs(windows.y_hist[:, -2:], windows.u_future[:, :ahead])).numpy()
+        change = probe(*inputs(y[c[:, None], s[:, None] + np.array([-1, 0])],
+                               u[c[:, None], s[:, None] + np.arange(ahead)])).numpy()
+    train_error = np.abs(y[c, s, 0] + SCALE * change - y[c, s + ahead, 0])
+    windows = quadruped_windows()
+    last_two = windows.y_hist[:, -2:]  # (B, 2, n_y)
+    if toes:
+        last_two = np.concatenate([last_two, toe_heights(last_two)], -1)
+    with torch.no_grad():
+        change = probe(*inputs(last_two, windows.u_future[:, :ahead])).numpy()
     last = windows.y_hist[:, -1, 0]
     truth = windows.head[:, ahead - 1, 0]
     error, hold = np.abs(last + SCALE * change - truth), np.abs(last - truth)
-    return {"structure": structure, "ahead": ahead, "steps": steps,
-            "seconds": round(time.perf_counter() - start, 1),
+    return {"structure": structure + (" + toe heights" if toes else ""), "ahead": ahead,
+            "steps": steps, "seconds": round(time.perf_counter() - start, 1),
+            "train_median_cm": 100 * float(np.median(train_error)),
+            "train_p90_cm": 100 * float(np.percentile(train_error, 90)),
             "median_cm": 100 * float(np.median(error)),
             "p90_cm": 100 * float(np.percentile(error, 90)),
             "hold_median_cm": 100 * float(np.median(hold)),
@@ -112,10 +157,14 @@ def fit(structure: str, ahead: int, steps: int, seed: int = 0) -> dict:
 
 
 def table(rows: list[dict]) -> str:
+    """The rows as markdown; the training error is a column where every row has it."""
+    train = all("train_p90_cm" in r for r in rows)
     body = [[r["structure"], r["ahead"], f"{r['median_cm']:.2f} / {r['p90_cm']:.2f}",
+             *([f"{r['train_median_cm']:.2f} / {r['train_p90_cm']:.2f}"] if train else []),
              f"{r['hold_median_cm']:.2f} / {r['hold_p90_cm']:.2f}", f"{r['seconds']:.0f}"]
             for r in rows]
     return markdown_table(["probe", "steps ahead", "|error| median / p90 (cm)",
+                           *(["on training data (cm)"] if train else []),
                            "hold-last median / p90 (cm)", "fit (s)"], body)
 
 
@@ -124,10 +173,14 @@ def main() -> None:
     parser.add_argument("--ahead", type=int, nargs="+", default=[1])
     parser.add_argument("--structures", nargs="+", default=list(STRUCTURES), choices=STRUCTURES)
     parser.add_argument("--steps", type=int, default=4000)
+    parser.add_argument("--toe-heights", choices=("no", "yes", "both"), default="no",
+                        help="add the four toe heights to the observations (both: a row each)")
     parser.add_argument("--json", type=Path, help="also store the rows and the command here")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    rows = [fit(s, k, args.steps) for k in args.ahead for s in args.structures]
+    toes = {"no": [False], "yes": [True], "both": [False, True]}[args.toe_heights]
+    rows = [fit(s, k, args.steps, toes=t) for k in args.ahead for s in args.structures
+            for t in toes]
     text = table(rows)
     print(f"# what the observations hold: the COM height k steps ahead, {len(rows)} probes on "
           f"the 400 held-out windows\n\n{text}")

@@ -193,3 +193,30 @@ def test_from_params_rebuilds_the_simulator_of_a_card():
     assert Quadruped.from_params(card_data) == sim  # body_size comes back as a tuple
     with pytest.raises(ValueError, match="not the parameters of a quadruped"):
         Quadruped.from_params({"system": "double_well"})
+
+
+def test_simulator_rebuilt_from_an_observation_starts_at_that_observation():
+    sim = Quadruped()
+    run = sim.random_trajectory(12, seed=4)
+    observation = run.y[10]  # a moving, tilted state
+    assert np.abs(observation[5:11]).max() > 0.05 and observation[4] < 0.9999
+    again = sim.simulate_from_observation(observation, run.u[10:])
+    assert again.y.shape == (3, 35) and again.com.shape == (3,)
+    # the base height, up axis, body-frame velocities and joints as given
+    np.testing.assert_allclose(again.y[0, 1:], observation[1:], atol=1e-5)
+    # the COM height: the run's came from link states one physics substep (1/240 s) old,
+    # the rebuilt one's from the placed links; the body moves about 1 m/s here
+    assert abs(again.y[0, 0] - observation[0]) < 5e-3
+
+
+def test_simulate_from_observation_rejects_bad_input():
+    sim = Quadruped()
+    y = sim.random_trajectory(1, seed=0).y[0]
+    with pytest.raises(ValueError, match="observation"):
+        sim.simulate_from_observation(y[:34], np.zeros((2, 12)))
+    tilted = y.copy()
+    tilted[2:5] = [0.0, 0.0, 2.0]
+    with pytest.raises(ValueError, match="unit length"):
+        sim.simulate_from_observation(tilted, np.zeros((2, 12)))
+    with pytest.raises(ValueError, match=r"\[-1, 1\]"):
+        sim.simulate_from_observation(y, np.full((2, 12), 1.5))

@@ -342,6 +342,44 @@ class Quadruped:
             "joint_offsets", joint_offsets, 1, self.n_u)
         return self._session(u, state=state, offsets=offsets)[0]
 
+    def simulate_from_observation(self, observation, controls) -> Trajectory:
+        """Run controls (n_steps, 12) from the state that one observation (35 numbers) describes.
+
+        The robot is placed at x = y = 0 with yaw 0 (the plane makes both symmetries), its
+        base at ``base_height`` tilted by the up axis, the body-frame velocities turned into
+        the world's, and the 12 actuated joints at their angles and speeds. What PyBullet keeps
+        beside these (its contact points, the solver's warm start) starts afresh. Comparing the
+        run with the one that made the observation measures how much of the state the 35
+        numbers hold (``benchmarks/quadruped_markov.py``).
+
+        Args:
+            observation: (35,) one observation, in the order of ``OBSERVATIONS``.
+            controls: (n_steps, 12) controls in [-1, 1], held for ``dt`` each.
+
+        Returns:
+            A :class:`Trajectory` of n_steps + 1 states, the rebuilt one first.
+
+        Raises:
+            ValueError: wrong shape, NaN / inf, a control outside [-1, 1], or an up axis that
+                is not of unit length (within 1e-3).
+
+        Example:
+            >>> sim = Quadruped()
+            >>> run = sim.random_trajectory(3, seed=0)
+            >>> again = sim.simulate_from_observation(run.y[0], run.u)
+            >>> again.y.shape
+            (4, 35)
+        """
+        y = as_float_array("observation", observation, 1, self.n_y)
+        u = as_float_array("controls", controls, 2, self.n_u)
+        check_bounds("controls", u, -1.0, 1.0,
+                     context=" (the quadruped's controls are scaled to [-1, 1])")
+        up = y[2:5].astype(np.float64)
+        if abs(np.linalg.norm(up) - 1.0) > 1e-3:
+            raise ValueError(f"the observation's up axis (up_x, up_y, up_z) must have unit "
+                             f"length, got {np.linalg.norm(up):.4f}")
+        return self._session(u, start=y)[0]
+
     def dataset(self, n_steps: int = 500_000, n_chains: int = 50, seed: int = 0,
                 workers: int = 2, cache: bool = True, progress: bool = True) -> TrajectorySet:
         """The training data: ``n_steps`` steps of uniformly random controls.
@@ -476,10 +514,11 @@ class Quadruped:
 
     def _session(self, u: np.ndarray, burn: np.ndarray | None = None, state: bytes | None = None,
                  offsets: np.ndarray | None = None, save_at: Sequence[int] = (), frames: int = 0,
-                 frame_size: tuple[int, int] = (320, 240)) -> tuple[Trajectory, list[bytes]]:
-        """One client: run ``burn`` (or restore ``state``), offset the joints, then observe and
-        step each control; the state is saved (``.bullet`` bytes) after observing each step in
-        ``save_at``."""
+                 frame_size: tuple[int, int] = (320, 240), start: np.ndarray | None = None
+                 ) -> tuple[Trajectory, list[bytes]]:
+        """One client: run ``burn`` (or restore ``state``, or place the robot as the observation
+        ``start`` says), offset the joints, then observe and step each control; the state is
+        saved (``.bullet`` bytes) after observing each step in ``save_at``."""
         u, saves = u.astype(np.float32), set(save_at)  # stored controls = the applied ones
         client, robot, masses = self.connect()
         try:
@@ -488,6 +527,8 @@ class Quadruped:
                 if state is not None:
                     Path(path).write_bytes(state)
                     _restore(client, path)
+                if start is not None:
+                    _place(client, robot, start)
                 for control in [] if burn is None else burn:
                     self._step(client, robot, control)
                 if offsets is not None:
@@ -532,6 +573,19 @@ def _chain(sim: Quadruped, seed: np.random.SeedSequence, length: int) -> Traject
     return sim._run(rng.uniform(-1, 1, (sim.burn_in, sim.n_u)),
                     rng.uniform(-1, 1, (length, sim.n_u)))
 
+
+
+def _place(client, robot, y: np.ndarray) -> None:
+    """Put the robot in the state observation ``y`` describes (x = y = 0, yaw 0)."""
+    y = y.astype(np.float64)
+    up_x, up_y, up_z = y[2:5]
+    roll, pitch = np.arctan2(up_y, up_z), -np.arcsin(np.clip(up_x, -1.0, 1.0))
+    quat = client.getQuaternionFromEuler([roll, pitch, 0.0])
+    rot = np.array(client.getMatrixFromQuaternion(quat)).reshape(3, 3)  # body -> world
+    client.resetBasePositionAndOrientation(robot, [0.0, 0.0, y[1]], quat)
+    client.resetBaseVelocity(robot, (rot @ y[5:8]).tolist(), (rot @ y[8:11]).tolist())
+    for j, q, dq in zip(ACTUATED, y[11:23], y[23:35], strict=True):
+        client.resetJointState(robot, j, q, dq)
 
 
 def _restore(client, path: str) -> None:
