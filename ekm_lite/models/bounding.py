@@ -18,7 +18,7 @@ a model's lift and dynamics and swaps its map:
      old encoder's departure from a cubic (at most 1.6e-4 of the bound for the double-well
      model of the first training chain, whose median horizon at eps 0.1 went from 94 to 92.5
      on the first 300 held-out windows and from 98 to 98.5 on all 1,000, with no fine-tune;
-     the shipped model is such a swap of a cheaper chain's model, 90 -> 90.5 on all 1,000);
+     the shipped model is such a swap of a cheaper chain's model, 107 -> 106 on all 1,000);
    - ``kind="bounded"`` (:class:`~ekm_lite.nets.BoundedControlMap`): a new network is fitted
      to it (mean squared error at random valid controls). The fit misses by a few thousandths
      of the bound, RMS, and that costs most of the shipped model's horizon, so the swap is the
