@@ -11,7 +11,7 @@ from the last height is the target) and scored on the 400 held-out windows (medi
 percentile of the absolute error) beside holding the last height. The probes differ in how
 the controls may enter:
 
-- ``mlp``: any function of (y, u) (an MLP, 3 x 512, SiLU);
+- ``mlp``: any function of (y, u) (an MLP, 3 x 512, SiLU by default);
 - ``bilinear``: a(y) + b(y) . u, the effect of the controls depending on the state (an MLP
   gives a and b);
 - ``linear in u``: a(y) + B u with a constant B, as in a Koopman model's one step
@@ -19,7 +19,10 @@ the controls may enter:
 
 Each row also gives the error on 20,000 training transitions: a probe whose training error
 is as large as its held-out error is underfitting (short of capacity or of steps), not short
-of data. ``--toe-heights`` adds to every observation the heights of the four toes above the
+of data. ``--chains`` trains on part of the data, to see how the error falls with more of it.
+``--joint-speed 4 2.5 --chains 10`` asks whether slower joints make the fit easier: new data
+(100,000 steps) and held-out windows at each speed, the same way for each.
+``--toe-heights`` adds to every observation the heights of the four toes above the
 plane (forward kinematics of the base height, up axis and joint angles, by PyBullet): the
 contacts hinge on them, and a network must otherwise learn them from the joint angles.
 
@@ -38,7 +41,7 @@ import torch
 from _record import store
 from torch import nn
 
-from ekm_lite.evaluate import quadruped_windows
+from ekm_lite.evaluate import heldout_windows, quadruped_windows
 from ekm_lite.systems import Quadruped
 from ekm_lite.systems.quadruped import ACTUATED, OBSERVATIONS
 from ekm_lite.tables import markdown_table
@@ -73,14 +76,15 @@ def toe_heights(y: np.ndarray) -> np.ndarray:
 class Probe(nn.Module):
     """COM change after ``ahead`` steps from the last two observations and the controls."""
 
-    def __init__(self, structure: str, n_y: int, n_u: int, width: int = 512):
+    def __init__(self, structure: str, n_y: int, n_u: int, width: int = 512,
+                 activation: type[nn.Module] = nn.SiLU):
         super().__init__()
         self.structure, n_in, n_c = structure, 2 * n_y, n_u
 
         def mlp(n_from: int, n_to: int) -> nn.Sequential:
-            return nn.Sequential(nn.Linear(n_from, width), nn.SiLU(), nn.Linear(width, width),
-                                 nn.SiLU(), nn.Linear(width, width), nn.SiLU(),
-                                 nn.Linear(width, n_to))
+            return nn.Sequential(nn.Linear(n_from, width), activation(),
+                                 nn.Linear(width, width), activation(),
+                                 nn.Linear(width, width), activation(), nn.Linear(width, n_to))
 
         if structure == "mlp":
             self.net = mlp(n_in + n_c, 1)
@@ -99,12 +103,27 @@ class Probe(nn.Module):
         return out[:, 0] + self.B(u)[:, 0]
 
 
-def fit(structure: str, ahead: int, steps: int, seed: int = 0, toes: bool = False) -> dict:
-    """Train one probe and score it on the held-out windows (and on training transitions)."""
+def fit(structure: str, ahead: int, steps: int, seed: int = 0, toes: bool = False,
+        width: int = 512, activation: str = "silu", lr: float = 1e-3, chains: int = 50,
+        joint_speed: float | None = None) -> dict:
+    """Train one probe and score it on the held-out windows (and on training transitions).
+
+    Adam at ``lr``, dropped to ``lr / 5`` for the last quarter of the steps, on the first
+    ``chains`` of the 50 training chains (10,000 steps each). With ``joint_speed``, on new data
+    of that simulator instead: ``chains`` chains of 10,000 steps (seed 0) and 400 held-out
+    windows of ``ahead`` steps (seed 1), made the same way for every speed.
+    """
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
-    data = Quadruped().dataset(progress=False)
-    y, u = data.y, data.u  # (C, L+1, n_y), (C, L, n_u)
+    if joint_speed is None:
+        data = Quadruped().dataset(progress=False)
+        y, u = data.y[:chains], data.u[:chains]  # (C, L+1, n_y), (C, L, n_u)
+        windows = quadruped_windows()
+    else:
+        sim = Quadruped(joint_speed=joint_speed)
+        data = sim.dataset(n_steps=10_000 * chains, n_chains=chains, progress=False)
+        y, u = data.y, data.u
+        windows = heldout_windows(400, ahead, 8, system=sim)
     start = time.perf_counter()
     if toes:
         y = np.concatenate([y, toe_heights(y)], -1)  # (C, L+1, n_y + 4)
@@ -116,12 +135,13 @@ def fit(structure: str, ahead: int, steps: int, seed: int = 0, toes: bool = Fals
         return (t(((last_two - mean) / std).reshape(len(last_two), -1)),
                 t(controls.reshape(len(controls), -1)))
 
-    probe = Probe(structure, y.shape[-1], u.shape[-1] * ahead)
-    optimizer = torch.optim.Adam(probe.parameters(), 1e-3)
+    probe = Probe(structure, y.shape[-1], u.shape[-1] * ahead, width,
+                  {"silu": nn.SiLU, "relu": nn.ReLU}[activation])
+    optimizer = torch.optim.Adam(probe.parameters(), lr)
     chains, length = u.shape[:2]
     for step in range(steps):
         if step == int(0.75 * steps):
-            optimizer.param_groups[0]["lr"] = 2e-4
+            optimizer.param_groups[0]["lr"] = lr / 5
         c = rng.integers(chains, size=1024)
         s = rng.integers(1, length - ahead + 1, size=1024)  # y_{s-1}, y_s, u_s..u_{s+k-1}
         last_two = y[c[:, None], s[:, None] + np.array([-1, 0])]  # (B, 2, n_y)
@@ -137,7 +157,6 @@ def fit(structure: str, ahead: int, steps: int, seed: int = 0, toes: bool = Fals
         change = probe(*inputs(y[c[:, None], s[:, None] + np.array([-1, 0])],
                                u[c[:, None], s[:, None] + np.arange(ahead)])).numpy()
     train_error = np.abs(y[c, s, 0] + SCALE * change - y[c, s + ahead, 0])
-    windows = quadruped_windows()
     last_two = windows.y_hist[:, -2:]  # (B, 2, n_y)
     if toes:
         last_two = np.concatenate([last_two, toe_heights(last_two)], -1)
@@ -146,7 +165,11 @@ def fit(structure: str, ahead: int, steps: int, seed: int = 0, toes: bool = Fals
     last = windows.y_hist[:, -1, 0]
     truth = windows.head[:, ahead - 1, 0]
     error, hold = np.abs(last + SCALE * change - truth), np.abs(last - truth)
-    return {"structure": structure + (" + toe heights" if toes else ""), "ahead": ahead,
+    changed = [f"width {width}"] * (width != 512) + [activation] * (activation != "silu") + [
+        f"lr {lr:g}"] * (lr != 1e-3) + ["toe heights"] * toes + [
+        f"{u.shape[0] * u.shape[1] // 1000:,}k training steps"] * (chains != 50) + [
+        f"{joint_speed:g} rad/s"] * (joint_speed is not None)
+    return {"structure": ", ".join([structure, *changed]), "ahead": ahead,
             "steps": steps, "seconds": round(time.perf_counter() - start, 1),
             "train_median_cm": 100 * float(np.median(train_error)),
             "train_p90_cm": 100 * float(np.percentile(train_error, 90)),
@@ -173,14 +196,25 @@ def main() -> None:
     parser.add_argument("--ahead", type=int, nargs="+", default=[1])
     parser.add_argument("--structures", nargs="+", default=list(STRUCTURES), choices=STRUCTURES)
     parser.add_argument("--steps", type=int, default=4000)
+    parser.add_argument("--width", type=int, default=512, help="hidden width (3 layers)")
+    parser.add_argument("--activation", choices=("silu", "relu"), default="silu")
+    parser.add_argument("--lr", type=float, default=1e-3, help="Adam's learning rate")
+    parser.add_argument("--chains", type=int, nargs="+", default=[50],
+                        help="train on the first N of the 50 training chains (a row each)")
+    parser.add_argument("--joint-speed", type=float, nargs="+",
+                        help="new data at these hip and knee speeds (rad/s), a row each")
     parser.add_argument("--toe-heights", choices=("no", "yes", "both"), default="no",
                         help="add the four toe heights to the observations (both: a row each)")
     parser.add_argument("--json", type=Path, help="also store the rows and the command here")
     args = parser.parse_args()
     torch.set_num_threads(1)
     toes = {"no": [False], "yes": [True], "both": [False, True]}[args.toe_heights]
-    rows = [fit(s, k, args.steps, toes=t) for k in args.ahead for s in args.structures
-            for t in toes]
+    if not all(1 <= c <= 50 for c in args.chains):
+        parser.error(f"--chains must be between 1 and 50, got {args.chains}")
+    net = {"width": args.width, "activation": args.activation, "lr": args.lr}
+    speeds = args.joint_speed or [None]
+    rows = [fit(s, k, args.steps, toes=t, chains=c, joint_speed=v, **net) for k in args.ahead
+            for s in args.structures for t in toes for c in args.chains for v in speeds]
     text = table(rows)
     print(f"# what the observations hold: the COM height k steps ahead, {len(rows)} probes on "
           f"the 400 held-out windows\n\n{text}")
