@@ -111,7 +111,7 @@ def fit(structure: str, ahead: int, steps: int, seed: int = 0, toes: bool = Fals
     Adam at ``lr``, dropped to ``lr / 5`` for the last quarter of the steps, on the first
     ``chains`` of the 50 training chains (10,000 steps each). With ``joint_speed``, on new data
     of that simulator instead: ``chains`` chains of 10,000 steps (seed 0) and 400 held-out
-    windows of ``ahead`` steps (seed 1), made the same way for every speed.
+    windows (seed 1), made as :func:`~ekm_lite.evaluate.quadruped_windows` makes them.
     """
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
@@ -123,7 +123,7 @@ def fit(structure: str, ahead: int, steps: int, seed: int = 0, toes: bool = Fals
         sim = Quadruped(joint_speed=joint_speed)
         data = sim.dataset(n_steps=10_000 * chains, n_chains=chains, progress=False)
         y, u = data.y, data.u
-        windows = heldout_windows(400, ahead, 8, system=sim)
+        windows = heldout_windows(400, 120, 8, system=sim)  # at 4 rad/s: quadruped_windows()
     start = time.perf_counter()
     if toes:
         y = np.concatenate([y, toe_heights(y)], -1)  # (C, L+1, n_y + 4)
@@ -167,8 +167,8 @@ def fit(structure: str, ahead: int, steps: int, seed: int = 0, toes: bool = Fals
     error, hold = np.abs(last + SCALE * change - truth), np.abs(last - truth)
     changed = [f"width {width}"] * (width != 512) + [activation] * (activation != "silu") + [
         f"lr {lr:g}"] * (lr != 1e-3) + ["toe heights"] * toes + [
-        f"{u.shape[0] * u.shape[1] // 1000:,}k training steps"] * (chains != 50) + [
-        f"{joint_speed:g} rad/s"] * (joint_speed is not None)
+        f"{u.shape[0] * u.shape[1] // 1000:,}k training steps"] * (chains != 50) + (
+        [] if joint_speed is None else [f"{joint_speed:g} rad/s"])
     return {"structure": ", ".join([structure, *changed]), "ahead": ahead,
             "steps": steps, "seconds": round(time.perf_counter() - start, 1),
             "train_median_cm": 100 * float(np.median(train_error)),
