@@ -22,7 +22,7 @@ from ekm_lite.baselines import (  # noqa: E402
 )
 from ekm_lite.evaluate import heldout_windows, predict_windows  # noqa: E402
 from ekm_lite.plotting import plot_prediction  # noqa: E402
-from ekm_lite.pretrained import available, load_pretrained  # noqa: E402
+from ekm_lite.pretrained import load_pretrained  # noqa: E402
 
 FIGURE = Path(__file__).resolve().parents[1] / "docs" / "figure.png"
 
@@ -37,9 +37,8 @@ def main(path: Path = FIGURE) -> None:
     }
     shipped = {"extended": "Extended Koopman", "convex": "Convex Koopman",
                "koopman": "traditional Koopman"}
-    for system, kind in available():
-        if system == "double_well":
-            predictors[shipped[kind]] = load_pretrained(system, kind)
+    for kind, name in shipped.items():  # the three model classes (not the MPC models)
+        predictors[name] = load_pretrained("double_well", kind)
     steps = 120
     predictions = {n: predict_windows(p, window)[0, :steps, 0] for n, p in predictors.items()}
     fig, (ax_y, ax_u) = plt.subplots(2, 1, figsize=(9, 4.2), sharex=True,
