@@ -165,6 +165,36 @@ def test_oracle_at_delta_zero_is_the_straight_run_bit_for_bit():
     assert np.array_equal(again, off[[2, 0]])  # a window's offsets do not depend on the batch
 
 
+def test_every_step_oracle_knocks_the_joints_before_each_step():
+    from ekm_lite.baselines import OracleQuadruped
+    from ekm_lite.evaluate import predict_windows
+
+    sim = Quadruped(deterministic_pairs=True)
+    windows = sim.ceiling_windows(n_windows=2, horizon=6, max_history=1)
+    state, u = windows.states[0], windows.u_future[0]  # (6, 12)
+    run = sim.simulate_from(state, u)
+    once = np.zeros((6, 12))
+    once[0] = 1e-2
+    assert np.array_equal(sim.simulate_from(state, u, once).y,
+                          sim.simulate_from(state, u, once[0]).y)
+    late = np.zeros((6, 12))
+    late[3] = 1e-2  # after observation 3, before step 3: observations 0-3 are the run's
+    knocked = sim.simulate_from(state, u, late)
+    assert np.array_equal(knocked.y[:4], run.y[:4])
+    assert not np.array_equal(knocked.y[4], run.y[4])
+    exact = predict_windows(OracleQuadruped(windows, 0.0, every_step=True), windows)
+    assert np.array_equal(exact, predict_windows(OracleQuadruped(windows, 0.0), windows))
+    oracle = OracleQuadruped(windows, 1e-2, every_step=True)
+    rows = oracle.offsets(0, 6)
+    assert rows.shape == (6, 12) and np.array_equal(np.abs(rows), np.full((6, 12), 1e-2))
+    start_only = OracleQuadruped(windows, 1e-2)
+    assert np.array_equal(rows[0], start_only.offsets(0))  # the first row is the start's
+    every, first = predict_windows(oracle, windows), predict_windows(start_only, windows)
+    assert np.array_equal(every[:, 0], first[:, 0]) and not np.array_equal(every, first)
+    with pytest.raises(ValueError, match="one row per control"):
+        sim.simulate_from(state, u, np.zeros((5, 12)))
+
+
 def test_oracle_and_ceiling_windows_reject_bad_input():
     from ekm_lite.baselines import OracleQuadruped
     from ekm_lite.data import Windows

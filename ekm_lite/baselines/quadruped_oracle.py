@@ -5,6 +5,11 @@ caches), and contacts amplify any error in the state it infers. Restarting the t
 from a window's saved state with its joint angles off by delta, and driving it with the
 window's future controls, tells how long a horizon such precision can buy at best: read every
 learned model against these rows. With delta = 0 the restart is the run itself, bit for bit.
+
+With ``every_step`` the joints are knocked off by delta again before every predicted step: a
+predictor with perfect physics that makes a state error at each step, as a learned model does.
+Its one-step COM error, set beside its horizon, tells how precise each step must be to hold a
+horizon (``benchmarks/quadruped_noise.py``).
 """
 
 from __future__ import annotations
@@ -29,6 +34,8 @@ class OracleQuadruped:
             :meth:`~ekm_lite.systems.Quadruped.ceiling_windows`.
         delta: radians added to each actuated joint angle, with a random sign (0: the run).
         seed: seed of the signs.
+        every_step: add fresh +- delta offsets before every predicted step, not only before
+            the first.
 
     Raises:
         ValueError: delta < 0 or not finite; TypeError: windows without saved states.
@@ -45,22 +52,27 @@ class OracleQuadruped:
     history = 0
     outputs = ("com_height",)
 
-    def __init__(self, windows: SavedWindows, delta: float = 0.0, seed: int = 0):
+    def __init__(self, windows: SavedWindows, delta: float = 0.0, seed: int = 0,
+                 every_step: bool = False):
         if not isinstance(windows, SavedWindows) or len(windows.states) != len(windows):
             raise TypeError("OracleQuadruped needs windows that carry their saved simulator "
                             "states: Quadruped().ceiling_windows(...)")
         if not (np.isfinite(delta) and delta >= 0):
             raise ValueError(f"delta must be finite and >= 0, got {delta}")
         self.windows, self.delta, self.seed = windows, float(delta), seed
+        self.every_step = bool(every_step)
         last = windows.y_hist[:, -1].astype(np.float32)  # (B, n_y): how a window is recognized
         self._index = {row.tobytes(): i for i, row in enumerate(last)}
         if len(self._index) != len(windows):
             raise ValueError("two windows share their last observation; cannot tell them apart")
 
-    def offsets(self, index: int) -> np.ndarray:
-        """The joint-angle offsets (12,) of window ``index``: +- delta each."""
-        signs = np.random.default_rng([self.seed, index]).choice([-1.0, 1.0], size=12)
-        return self.delta * signs
+    def offsets(self, index: int, n_steps: int = 1) -> np.ndarray:
+        """The joint-angle offsets of window ``index``, +- delta each: (12,), or with
+        ``every_step`` (n_steps, 12), one row before each predicted step (the first row is the
+        (12,) offsets of the start-only oracle)."""
+        rng = np.random.default_rng([self.seed, index])
+        signs = rng.choice([-1.0, 1.0], size=(n_steps if self.every_step else 1, 12))
+        return self.delta * (signs if self.every_step else signs[0])
 
     def predict(self, y_hist, u_hist, u_future) -> np.ndarray:
         """COM heights at steps T+1..T+n: (B, 1, 35), (B, 0, 12), (B, n, 12) -> (B, n, 1).
@@ -77,9 +89,10 @@ class OracleQuadruped:
                 raise ValueError(f"window {b} is none of the oracle's windows (its last "
                                  "observation matches no saved state)")
             run = self.windows.system.simulate_from(self.windows.states[i], u_future[b],
-                                                    self.offsets(i))
+                                                    self.offsets(i, len(u_future[b])))
             rows.append(run.com[1:])  # (n,)
         return np.stack(rows)[..., None]  # (B, n, 1)
 
     def __repr__(self):
-        return f"OracleQuadruped(delta={self.delta:g}, {len(self.windows)} windows)"
+        every = ", every step" if self.every_step else ""
+        return f"OracleQuadruped(delta={self.delta:g}{every}, {len(self.windows)} windows)"

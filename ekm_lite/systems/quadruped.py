@@ -310,7 +310,7 @@ class Quadruped:
         return self._run(burn, rng.uniform(-1, 1, (n_steps, self.n_u)))
 
     def simulate_from(self, state: bytes, controls, joint_offsets=None) -> Trajectory:
-        """Run controls (n_steps, 12) from a saved state, its 12 joint angles shifted first.
+        """Run controls (n_steps, 12) from a saved state, its 12 joint angles shifted.
 
         PyBullet restores the state from a ``.bullet`` file (``saveBullet`` and
         ``restoreState(fileName=...)``, through a temporary file) into a fresh client of this
@@ -322,8 +322,11 @@ class Quadruped:
             state: the bytes of a ``.bullet`` file saved by this simulator, for example
                 ``ceiling_windows(...).states[i]``.
             controls: (n_steps, 12) controls in [-1, 1], held for ``dt`` each.
-            joint_offsets: (12,) radians added to the actuated joint angles (in the order of
-                ``ACTUATED``; velocities kept), or None.
+            joint_offsets: (12,) radians added to the actuated joint angles once, before the
+                first observation (in the order of ``ACTUATED``; velocities kept); or
+                (n_steps, 12), a state error made at every step: row 0 as a (12,) offset,
+                row k > 0 added after observation k, before step k (so that each
+                observation shows the error carried from earlier steps); or None.
 
         Returns:
             A :class:`Trajectory` of n_steps + 1 states, the restored one first. Its first
@@ -338,8 +341,16 @@ class Quadruped:
                      context=" (the quadruped's controls are scaled to [-1, 1])")
         if not isinstance(state, bytes) or not state:
             raise ValueError(f"state must be the bytes of a .bullet file, got {type(state)}")
-        offsets = None if joint_offsets is None else as_float_array(
-            "joint_offsets", joint_offsets, 1, self.n_u)
+        offsets = None
+        if joint_offsets is not None:
+            offsets = np.asarray(joint_offsets)
+            if offsets.ndim == 1:
+                offsets = as_float_array("joint_offsets", offsets, 1, self.n_u)[None]  # (1, 12)
+            else:
+                offsets = as_float_array("joint_offsets", offsets, 2, self.n_u)  # (n_steps, 12)
+                if len(offsets) != len(u):
+                    raise ValueError(f"joint_offsets of shape (n_steps, 12) need one row per "
+                                     f"control: {len(offsets)} rows for {len(u)} controls")
         return self._session(u, state=state, offsets=offsets)[0]
 
     def simulate_from_observation(self, observation, controls) -> Trajectory:
@@ -517,8 +528,10 @@ class Quadruped:
                  frame_size: tuple[int, int] = (320, 240), start: np.ndarray | None = None
                  ) -> tuple[Trajectory, list[bytes]]:
         """One client: run ``burn`` (or restore ``state``, or place the robot as the observation
-        ``start`` says), offset the joints, then observe and step each control; the state is
-        saved (``.bullet`` bytes) after observing each step in ``save_at``."""
+        ``start`` says), then observe and step each control, adding row k of ``offsets``
+        (K, 12) to the joint angles before step k < K (row 0 before the first observation,
+        later rows after observation k); the state is saved (``.bullet`` bytes) after observing
+        each step in ``save_at``."""
         u, saves = u.astype(np.float32), set(save_at)  # stored controls = the applied ones
         client, robot, masses = self.connect()
         try:
@@ -531,10 +544,9 @@ class Quadruped:
                     _place(client, robot, start)
                 for control in [] if burn is None else burn:
                     self._step(client, robot, control)
-                if offsets is not None:
-                    for j, offset in zip(ACTUATED, offsets, strict=True):
-                        q, dq = client.getJointState(robot, j)[:2]
-                        client.resetJointState(robot, j, q + offset, dq)
+                K = 0 if offsets is None else len(offsets)
+                if K:
+                    _shift_joints(client, robot, offsets[0])
                 ys, coms, tips, images, states = [], [], [], [], []
                 for k in range(len(u) + 1):
                     y, com, tip = self._observe(client, robot, masses)
@@ -548,6 +560,8 @@ class Quadruped:
                         states.append(Path(path).read_bytes())
                     if k == len(u):
                         break
+                    if 0 < k < K and offsets[k].any():
+                        _shift_joints(client, robot, offsets[k])  # observation k: carried error
                     self._step(client, robot, u[k].astype(np.float64))
         finally:
             client.disconnect()
@@ -586,6 +600,13 @@ def _place(client, robot, y: np.ndarray) -> None:
     client.resetBaseVelocity(robot, (rot @ y[5:8]).tolist(), (rot @ y[8:11]).tolist())
     for j, q, dq in zip(ACTUATED, y[11:23], y[23:35], strict=True):
         client.resetJointState(robot, j, q, dq)
+
+
+def _shift_joints(client, robot, offsets: np.ndarray) -> None:
+    """Add ``offsets`` (12,) to the actuated joint angles, keeping their speeds."""
+    for j, offset in zip(ACTUATED, offsets, strict=True):
+        q, dq = client.getJointState(robot, j)[:2]
+        client.resetJointState(robot, j, q + offset, dq)
 
 
 def _restore(client, path: str) -> None:
