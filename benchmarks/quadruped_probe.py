@@ -19,7 +19,9 @@ the controls may enter:
 
 Each row also gives the error on 20,000 training transitions: a probe whose training error
 is as large as its held-out error is underfitting (short of capacity or of steps), not short
-of data. ``--chains`` trains on part of the data, to see how the error falls with more of it.
+of data. ``--chains`` trains on part of the data, to see how the error falls with more of it,
+and ``--data-steps`` on more (``ekm-lite data quadruped --data-steps 2000000`` first: 50
+chains of 40,000 steps, each starting as the 10,000 of the default data do).
 ``--joint-speed 4 2.5 --chains 10`` asks whether slower joints make the fit easier: new data
 (100,000 steps) and held-out windows at each speed, the same way for each.
 ``--toe-heights`` adds to every observation the heights of the four toes above the
@@ -105,18 +107,20 @@ class Probe(nn.Module):
 
 def fit(structure: str, ahead: int, steps: int, seed: int = 0, toes: bool = False,
         width: int = 512, activation: str = "silu", lr: float = 1e-3, chains: int = 50,
-        joint_speed: float | None = None) -> dict:
+        joint_speed: float | None = None, data_steps: int = 500_000) -> dict:
     """Train one probe and score it on the held-out windows (and on training transitions).
 
     Adam at ``lr``, dropped to ``lr / 5`` for the last quarter of the steps, on the first
-    ``chains`` of the 50 training chains (10,000 steps each). With ``joint_speed``, on new data
+    ``chains`` of the 50 training chains of ``data_steps`` in all (as ``ekm-lite data quadruped
+    --data-steps`` makes and caches them; 10,000 steps each by default). With ``joint_speed``,
+    on new data
     of that simulator instead: ``chains`` chains of 10,000 steps (seed 0) and 400 held-out
     windows (seed 1), made as :func:`~ekm_lite.evaluate.quadruped_windows` makes them.
     """
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     if joint_speed is None:
-        data = Quadruped().dataset(progress=False)
+        data = Quadruped().dataset(n_steps=data_steps, progress=False)
         y, u = data.y[:chains], data.u[:chains]  # (C, L+1, n_y), (C, L, n_u)
         windows = quadruped_windows()
     else:
@@ -167,7 +171,8 @@ def fit(structure: str, ahead: int, steps: int, seed: int = 0, toes: bool = Fals
     error, hold = np.abs(last + SCALE * change - truth), np.abs(last - truth)
     changed = [f"width {width}"] * (width != 512) + [activation] * (activation != "silu") + [
         f"lr {lr:g}"] * (lr != 1e-3) + ["toe heights"] * toes + [
-        f"{u.shape[0] * u.shape[1] // 1000:,}k training steps"] * (chains != 50) + (
+        f"{u.shape[0] * u.shape[1] // 1000:,}k training steps"] * (
+        u.shape[0] * u.shape[1] != 500_000) + (
         [] if joint_speed is None else [f"{joint_speed:g} rad/s"])
     return {"structure": ", ".join([structure, *changed]), "ahead": ahead,
             "steps": steps, "seconds": round(time.perf_counter() - start, 1),
@@ -201,6 +206,9 @@ def main() -> None:
     parser.add_argument("--lr", type=float, default=1e-3, help="Adam's learning rate")
     parser.add_argument("--chains", type=int, nargs="+", default=[50],
                         help="train on the first N of the 50 training chains (a row each)")
+    parser.add_argument("--data-steps", type=int, default=500_000,
+                        help="training steps in all, in 50 chains (ekm-lite data quadruped "
+                             "--data-steps N makes them)")
     parser.add_argument("--joint-speed", type=float, nargs="+",
                         help="new data at these hip and knee speeds (rad/s), a row each")
     parser.add_argument("--toe-heights", choices=("no", "yes", "both"), default="no",
@@ -211,7 +219,10 @@ def main() -> None:
     toes = {"no": [False], "yes": [True], "both": [False, True]}[args.toe_heights]
     if not all(1 <= c <= 50 for c in args.chains):
         parser.error(f"--chains must be between 1 and 50, got {args.chains}")
-    net = {"width": args.width, "activation": args.activation, "lr": args.lr}
+    if args.joint_speed and args.data_steps != 500_000:
+        parser.error("--data-steps is for the training data; --joint-speed makes its own")
+    net = {"width": args.width, "activation": args.activation, "lr": args.lr,
+           "data_steps": args.data_steps}
     speeds = args.joint_speed or [None]
     rows = [fit(s, k, args.steps, toes=t, chains=c, joint_speed=v, **net) for k in args.ahead
             for s in args.structures for t in toes for c in args.chains for v in speeds]
