@@ -529,7 +529,7 @@ class Quadruped:
                  ) -> tuple[Trajectory, list[bytes]]:
         """One client: run ``burn`` (or restore ``state``, or place the robot as the observation
         ``start`` says), then observe and step each control, adding row k of ``offsets``
-        (K, 12) to the joint angles before step k < K (row 0 before the first observation,
+        (K, 12) to the joint angles before each step k < K (row 0 before the first observation,
         later rows after observation k); the state is saved (``.bullet`` bytes) after observing
         each step in ``save_at``."""
         u, saves = u.astype(np.float32), set(save_at)  # stored controls = the applied ones
@@ -544,8 +544,8 @@ class Quadruped:
                     _place(client, robot, start)
                 for control in [] if burn is None else burn:
                     self._step(client, robot, control)
-                K = 0 if offsets is None else len(offsets)
-                if K:
+                n_offsets = 0 if offsets is None else len(offsets)
+                if n_offsets:
                     _shift_joints(client, robot, offsets[0])
                 ys, coms, tips, images, states = [], [], [], [], []
                 for k in range(len(u) + 1):
@@ -560,7 +560,7 @@ class Quadruped:
                         states.append(Path(path).read_bytes())
                     if k == len(u):
                         break
-                    if 0 < k < K and offsets[k].any():
+                    if 0 < k < n_offsets and offsets[k].any():
                         _shift_joints(client, robot, offsets[k])  # observation k: carried error
                     self._step(client, robot, u[k].astype(np.float64))
         finally:
