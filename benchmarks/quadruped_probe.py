@@ -113,9 +113,8 @@ def fit(structure: str, ahead: int, steps: int, seed: int = 0, toes: bool = Fals
     Adam at ``lr``, dropped to ``lr / 5`` for the last quarter of the steps, on the first
     ``chains`` of the 50 training chains of ``data_steps`` in all (as ``ekm-lite data quadruped
     --data-steps`` makes and caches them; 10,000 steps each by default). With ``joint_speed``,
-    on new data
-    of that simulator instead: ``chains`` chains of 10,000 steps (seed 0) and 400 held-out
-    windows (seed 1), made as :func:`~ekm_lite.evaluate.quadruped_windows` makes them.
+    on new data of that simulator instead: ``chains`` chains of 10,000 steps (seed 0) and 400
+    held-out windows (seed 1), made as :func:`~ekm_lite.evaluate.quadruped_windows` makes them.
     """
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
