@@ -114,6 +114,8 @@ def learning_curve_probe(system: System) -> Callable:
 def cmd_train(args) -> None:
     overrides = {kv.split("=", 1)[0]: _value(kv.split("=", 1)[1]) for kv in args.set}
     system = SYSTEMS[args.system]
+    if args.threads:  # the whole command (training, its learning curve, the export's card)
+        torch.set_num_threads(args.threads)
     data = system.data(args.data_steps, args.workers)
     torch.manual_seed(args.seed)  # the initialization; train() seeds the sampling
     model = make_model(args.model, args.config, n_y=data.y.shape[-1], n_u=data.u.shape[-1],

@@ -45,7 +45,8 @@ class TrainConfig:
         cycle_weight, bounds_weight: weights of the control map's terms (extended model).
         seed: seeds the initialization and the window sampling.
         device: "cpu" or "cuda".
-        threads: torch CPU threads (0: torch's default).
+        threads: torch CPU threads while :func:`train` runs (0: leave the count as it is);
+            the count is restored when it returns.
         checkpoint_every: steps between atomic checkpoints (0: only at the end).
         polish_steps: extra steps after ``steps`` (extended model) at the final learning rate
             and the longest rollout, with the control map's terms weighted ``polish_weight``:
@@ -472,6 +473,18 @@ def _averaged(model: LiftedModel, config: TrainConfig, run: _Run):
     return averaged
 
 
+@contextmanager
+def _torch_threads(n: int):
+    """Run with ``n`` torch CPU threads (0: leave the count alone), then restore the count."""
+    previous = torch.get_num_threads()
+    if n:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
 def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | None = None,
           checkpoint: str | Path | None = None, resume: bool = True, progress: bool = True,
           model_config: str = "small", extra: dict | None = None,
@@ -509,68 +522,68 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
         True
     """
     config = config or TrainConfig()
-    if config.threads:
-        torch.set_num_threads(config.threads)
-    torch.manual_seed(config.seed)
-    model, data = _prepared(model, data, model_config)
-    resuming = checkpoint is not None and resume and Path(checkpoint).exists()
-    run = _Run(extra=dict(extra or {}))
-    if init is not None and not resuming:
-        run.extra["init"] = _load_init(model, init, data, config.seed)
-    model.to(config.device)
-    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
-    generator = torch.Generator().manual_seed(config.seed)
-    if resuming:
-        run = _resume(checkpoint, model, optimizer, generator, config.device, run.extra)
-    sampler = WindowSampler(data, model.config.history, config.rollout_end, config.device,
-                            generator)
-    averaged = _averaged(model, config, run)
-    delivered = model if averaged is None else averaged.module  # what is evaluated, returned
-    model.train()
-    clock = _Clock(run.earlier)
-    end = config.total_steps if stop_at is None else min(stop_at, config.total_steps)
-    if init is not None and not resuming and config.eval_every and evaluate is not None:
-        _evaluate(delivered, evaluate, 0, run, clock)  # a fine-tune's curve starts at its init
+    with _torch_threads(config.threads):
+        torch.manual_seed(config.seed)
+        model, data = _prepared(model, data, model_config)
+        resuming = checkpoint is not None and resume and Path(checkpoint).exists()
+        run = _Run(extra=dict(extra or {}))
+        if init is not None and not resuming:
+            run.extra["init"] = _load_init(model, init, data, config.seed)
+        model.to(config.device)
+        optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
+        generator = torch.Generator().manual_seed(config.seed)
+        if resuming:
+            run = _resume(checkpoint, model, optimizer, generator, config.device, run.extra)
+        sampler = WindowSampler(data, model.config.history, config.rollout_end, config.device,
+                                generator)
+        averaged = _averaged(model, config, run)
+        delivered = model if averaged is None else averaged.module  # what is evaluated, returned
+        model.train()
+        clock = _Clock(run.earlier)
+        end = config.total_steps if stop_at is None else min(stop_at, config.total_steps)
+        if init is not None and not resuming and config.eval_every and evaluate is not None:
+            _evaluate(delivered, evaluate, 0, run, clock)  # a fine-tune's curve starts at its init
 
-    def save(step: int) -> None:
-        save_checkpoint(checkpoint, model, optimizer, step, config, generator, run.log,
-                        run.extra, clock.elapsed(), averaged)
+        def save(step: int) -> None:
+            save_checkpoint(checkpoint, model, optimizer, step, config, generator, run.log,
+                            run.extra, clock.elapsed(), averaged)
 
-    running: dict[str, float] = {}  # the terms summed since the last log entry
-    bar = tqdm(range(run.start, end), initial=run.start, total=config.total_steps,
-               disable=not progress, desc=f"train {model.kind}", unit="step")
-    for step in bar:
-        for group in optimizer.param_groups:
-            group["lr"] = config.learning_rate(step)
-        n = config.rollout_length(step)
-        total, terms = objective(model, sampler.sample(config.batch, n), config, step, generator)
-        _descend(model, optimizer, total, config.grad_clip, step)
-        if averaged is not None:
-            averaged.update_parameters(model)
-        for key, value in terms.items():
-            running[key] = running.get(key, 0.0) + value.item()
-        if (step + 1) % config.log_every == 0 or step + 1 == config.total_steps:
-            count = (step % config.log_every) + 1
-            entry = {"step": step + 1, "rollout": n, "lr": config.learning_rate(step),
-                     **{k: v / count for k, v in running.items()}}
-            run.log.append(entry)
-            running = {}
-            bar.set_postfix({k: f"{v:.2e}" for k, v in entry.items() if k not in ("step",)})
-        if config.eval_every and (step + 1) % config.eval_every == 0:
-            _evaluate(delivered, evaluate, step + 1, run, clock)
-        if checkpoint is not None and config.checkpoint_every and \
-                (step + 1) % config.checkpoint_every == 0:
-            save(step + 1)
-    if end == config.total_steps:
-        _evaluate(delivered, evaluate, end, run, clock)
-    if checkpoint is not None:
-        save(end)
-    model.eval()
-    delivered.eval()
-    wall_time = clock.elapsed()
-    return TrainResult(model=delivered, log=run.log, curve=run.curve,
-                       wall_time=clock.this_run() if wall_time is None else wall_time,
-                       wall_time_complete=wall_time is not None)
+        running: dict[str, float] = {}  # the terms summed since the last log entry
+        bar = tqdm(range(run.start, end), initial=run.start, total=config.total_steps,
+                   disable=not progress, desc=f"train {model.kind}", unit="step")
+        for step in bar:
+            for group in optimizer.param_groups:
+                group["lr"] = config.learning_rate(step)
+            n = config.rollout_length(step)
+            batch = sampler.sample(config.batch, n)
+            total, terms = objective(model, batch, config, step, generator)
+            _descend(model, optimizer, total, config.grad_clip, step)
+            if averaged is not None:
+                averaged.update_parameters(model)
+            for key, value in terms.items():
+                running[key] = running.get(key, 0.0) + value.item()
+            if (step + 1) % config.log_every == 0 or step + 1 == config.total_steps:
+                count = (step % config.log_every) + 1
+                entry = {"step": step + 1, "rollout": n, "lr": config.learning_rate(step),
+                         **{k: v / count for k, v in running.items()}}
+                run.log.append(entry)
+                running = {}
+                bar.set_postfix({k: f"{v:.2e}" for k, v in entry.items() if k not in ("step",)})
+            if config.eval_every and (step + 1) % config.eval_every == 0:
+                _evaluate(delivered, evaluate, step + 1, run, clock)
+            if checkpoint is not None and config.checkpoint_every and \
+                    (step + 1) % config.checkpoint_every == 0:
+                save(step + 1)
+        if end == config.total_steps:
+            _evaluate(delivered, evaluate, end, run, clock)
+        if checkpoint is not None:
+            save(end)
+        model.eval()
+        delivered.eval()
+        wall_time = clock.elapsed()
+        return TrainResult(model=delivered, log=run.log, curve=run.curve,
+                           wall_time=clock.this_run() if wall_time is None else wall_time,
+                           wall_time_complete=wall_time is not None)
 
 
 def control_map_errors(model, data: TrajectorySet, n: int = 4096, seed: int = 0,

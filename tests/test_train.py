@@ -356,3 +356,19 @@ def test_init_from_the_autoencoder_model_bounds_its_map(data, tmp_path, tiny_mod
     assert recorded["bounded_map"]["fit_steps"] == 0  # the old encoder is carried over
     torch.testing.assert_close(cubic.model.control_map.encoder.state_dict(),
                                old.control_map.encoder.state_dict())
+
+
+def test_threads_apply_while_training_and_are_restored(data, tiny_model, monkeypatch):
+    seen = []
+    real = torch.nn.utils.clip_grad_norm_
+
+    def spy(*args, **kwargs):  # called once per Adam step, inside the training loop
+        seen.append(torch.get_num_threads())
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(torch.nn.utils, "clip_grad_norm_", spy)
+    before = torch.get_num_threads()
+    want = 1 if before != 1 else 2
+    train(tiny_model("koopman"), data, quick(steps=3, threads=want), progress=False)
+    assert seen == [want] * 3
+    assert torch.get_num_threads() == before
