@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from ekm_lite._threads import torch_threads
 from ekm_lite.data import TrajectorySet, atomic_write, window_index
 from ekm_lite.models import LiftedModel, make_model, model_from_state
 
@@ -473,18 +474,6 @@ def _averaged(model: LiftedModel, config: TrainConfig, run: _Run):
     return averaged
 
 
-@contextmanager
-def _torch_threads(n: int):
-    """Run with ``n`` torch CPU threads (0: leave the count alone), then restore the count."""
-    previous = torch.get_num_threads()
-    if n:
-        torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(previous)
-
-
 def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | None = None,
           checkpoint: str | Path | None = None, resume: bool = True, progress: bool = True,
           model_config: str = "small", extra: dict | None = None,
@@ -522,7 +511,7 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
         True
     """
     config = config or TrainConfig()
-    with _torch_threads(config.threads):
+    with torch_threads(config.threads):
         torch.manual_seed(config.seed)
         model, data = _prepared(model, data, model_config)
         resuming = checkpoint is not None and resume and Path(checkpoint).exists()

@@ -7,7 +7,14 @@ import torch
 pytest.importorskip("casadi")
 pytest.importorskip("cvxpy")
 
-from ekm_lite.mpc import TASKS, Controller, Task, make_controller, run_closed_loop  # noqa: E402
+from ekm_lite.mpc import (  # noqa: E402
+    TASKS,
+    Controller,
+    Task,
+    limit_threads,
+    make_controller,
+    run_closed_loop,
+)
 from ekm_lite.mpc._derivatives import AffineNet  # noqa: E402
 from ekm_lite.mpc.base import lift  # noqa: E402
 from ekm_lite.mpc.convex import ConvexMPC, ExtendedMPC  # noqa: E402
@@ -336,3 +343,16 @@ def test_cold_start_is_the_cheapest_candidate_rollout(kind, small):
     assert program.cost(w, z0) <= program.cost(np.r_[Z.ravel(), V.ravel()], z0) + 1e-9
     if kind == "convex":  # v is the force itself (an extended model's untrained map is not
         assert np.abs(program.forces(w, z0)).max() <= 1.0 + 1e-9  # invertible: no bound)
+
+
+def test_limit_threads_limits_torch_and_blas_and_restores_both():
+    from threadpoolctl import threadpool_info
+
+    before = torch.get_num_threads()
+    blas_before = [pool["num_threads"] for pool in threadpool_info()]
+    assert blas_before, "numpy and torch load at least one BLAS / OpenMP pool"
+    with limit_threads(1):
+        assert torch.get_num_threads() == 1
+        assert all(pool["num_threads"] == 1 for pool in threadpool_info())
+    assert torch.get_num_threads() == before
+    assert [pool["num_threads"] for pool in threadpool_info()] == blas_before

@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 import torch
 
+from ekm_lite._threads import torch_threads
 from ekm_lite.systems import DoubleWell
 from ekm_lite.train import TrainConfig, build_from_checkpoint, train
 
@@ -372,3 +373,18 @@ def test_threads_apply_while_training_and_are_restored(data, tiny_model, monkeyp
     train(tiny_model("koopman"), data, quick(steps=3, threads=want), progress=False)
     assert seen == [want] * 3
     assert torch.get_num_threads() == before
+
+
+def test_torch_threads_restores_the_count_after_an_error():
+    before = torch.get_num_threads()
+    want = 1 if before != 1 else 2
+    with pytest.raises(RuntimeError, match="inside"):
+        with torch_threads(want):
+            assert torch.get_num_threads() == want
+            raise RuntimeError("inside")
+    assert torch.get_num_threads() == before
+    with torch_threads(0):  # 0 leaves the count alone
+        assert torch.get_num_threads() == before
+    with pytest.raises(ValueError, match="thread count"):
+        with torch_threads(-1):
+            pass

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from ekm_lite._checks import as_float_array, optional_import
+from ekm_lite._threads import torch_threads
 from ekm_lite.models.base import LiftedModel
 from ekm_lite.mpc.cost import VELOCITIES, TrackingCost
 from ekm_lite.systems.double_well import DoubleWell
@@ -52,13 +53,8 @@ def limit_threads(n: int = 1):
     On a 2-core machine, multithreaded BLAS slowed small solves several times over, so every
     controller times itself under the same limit.
     """
-    before = torch.get_num_threads()
-    torch.set_num_threads(n)
-    try:
-        with _threadpools().limit(limits=n):
-            yield
-    finally:
-        torch.set_num_threads(before)
+    with torch_threads(n), _threadpools().limit(limits=n):
+        yield
 
 
 class SolveError(RuntimeError):
