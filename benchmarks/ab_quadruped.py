@@ -3,7 +3,10 @@
 Each run is a checkpoint written by ``ekm-lite train quadruped ...``; this script measures it
 on the first 300 held-out quadruped windows (those of the learning curves), adds the lever it
 tests and its baseline, and stores the row in ``book/data/quadruped_ab.json`` (chapter 6 shows
-the table). Rows are replaced by name, so rerunning a measurement is harmless.
+the table). Rows are replaced by name, so rerunning a measurement is harmless. Each row also
+gives the one-step COM error on all 400 held-out windows (median and 90th percentile), the
+number ``benchmarks/quadruped_probe.py`` reports for a direct fit, so a model can be set
+beside the probes; rows recorded before this column show n/a.
 
     python benchmarks/ab_quadruped.py --name "T = 1" --lever "history 1" --baseline "T = 4" \\
         --checkpoint ~/.cache/ekm_lite/checkpoints/q4_ext_T1/quadruped_extended.ckpt
@@ -19,8 +22,9 @@ import numpy as np
 import torch
 from _record import ab_arguments, record_row
 
+from ekm_lite.data import Windows
 from ekm_lite.diagnose import diagnose
-from ekm_lite.evaluate import quadruped_windows
+from ekm_lite.evaluate import predict_windows, quadruped_windows
 from ekm_lite.systems.quadruped import OBSERVATIONS
 from ekm_lite.tables import markdown_table
 from ekm_lite.train import build_from_checkpoint
@@ -35,7 +39,11 @@ def measure(checkpoint: Path) -> dict:
     """A checkpoint's model on the first 300 held-out windows."""
     state = torch.load(checkpoint, map_location="cpu", weights_only=False)
     model = build_from_checkpoint(state).eval()
-    windows = quadruped_windows().subset(np.arange(N_WINDOWS))
+    every = quadruped_windows()  # the 400 held-out windows
+    windows = every.subset(np.arange(N_WINDOWS))
+    first = Windows(every.y_hist, every.u_hist, every.u_future[:, :1], every.head[:, :1])
+    one_step = np.abs(predict_windows(model, first)[:, 0, 0]
+                      - first.head[:, 0, 0])  # (400,) |COM error| one step ahead, m
     d = diagnose(model, windows, windows.y_hist[:, -1], OBSERVATIONS, eps=EPS)
     lift = {name: d.lift_error[name]["median"] for name in ("com_height", "base_height", "up_z")
             if name in d.lift_error}
@@ -48,6 +56,8 @@ def measure(checkpoint: Path) -> dict:
         # a diverged model's error is stored as None (JSON null), not NaN
         "error_median_at": {str(k): float(d.error_median[k - 1])
                             if np.isfinite(d.error_median[k - 1]) else None for k in STEPS},
+        "one_step_cm": {"median": 100 * float(np.median(one_step)),
+                        "p90": 100 * float(np.percentile(one_step, 90))},
         "curve": state["extra"].get("curve", []),
     }
 
@@ -57,13 +67,20 @@ def _cm(error: float | None) -> str:
     return "inf" if error is None else f"{100 * error:.1f}"
 
 
+def _one_step(error: dict | None) -> str:
+    """The one-step error's median / p90 in cm; n/a for a row recorded without it."""
+    return "n/a" if error is None else f"{error['median']:.2f} / {error['p90']:.2f}"
+
+
 def table(rows: list[dict]) -> str:
     return markdown_table(
         ["run", "lever (against its baseline)", "baseline", "T", "steps", "1 cm", "2 cm", "5 cm",
-         "median COM error (cm) at " + " / ".join(map(str, STEPS)), "wall (min)"],
+         "median COM error (cm) at " + " / ".join(map(str, STEPS)),
+         "one-step error median / p90 (cm, 400 windows)", "wall (min)"],
         [[r["name"], r["lever"], r["baseline"], r["history"], f"{r['steps']:,}",
           *(f"{r[f'median_{100 * e:g}cm']:g}" for e in EPS),
           " / ".join(_cm(r["error_median_at"][str(k)]) for k in STEPS),
+          _one_step(r.get("one_step_cm")),
           f"{r['wall_s'] / 60:.0f}"] for r in rows])
 
 
