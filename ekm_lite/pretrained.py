@@ -63,11 +63,11 @@ def training_table(system: str) -> str:
     for kind in shipped(system):
         info = card(system, kind)
         t = info["train_config"]
-        rows.append([LABELS[kind], f"{t['steps']:,}", f"{t['rollout_start']} -> "
-                     f"{t['rollout_end']}", f"{info['wall_time_s'] / 60:.0f} min",
-                     info["hardware"]])
-    return markdown_table(["shipped model", "Adam steps", "rollout curriculum",
-                           "training wall time", "hardware"], rows)
+        rows.append([LABELS[kind], f"{info['data']['n_steps']:,}", f"{t['steps']:,}",
+                     f"{t['rollout_start']} -> {t['rollout_end']}",
+                     f"{info['wall_time_s'] / 60:.0f} min", info["hardware"]])
+    return markdown_table(["shipped model", "training data (steps)", "Adam steps",
+                           "rollout curriculum", "training wall time", "hardware"], rows)
 
 
 def load_pretrained(system: str, kind: str) -> LiftedModel:
