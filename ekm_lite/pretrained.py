@@ -57,15 +57,28 @@ def shipped(system: str) -> list[str]:
     return [kind for kind in LABELS if kind in kinds]
 
 
+def adam_steps(info: dict) -> int:
+    """All Adam steps behind a card's model: its last run's and those of the runs it started
+    from (``earlier_stages``, written when a run is started with ``--init``)."""
+    return info["train_config"]["steps"] + sum(s["step"] for s in info.get("earlier_stages", []))
+
+
 def training_table(system: str) -> str:
-    """A markdown table of how each shipped model of ``system`` was trained (from its card)."""
+    """A markdown table of how each shipped model of ``system`` was trained (from its card).
+
+    A model trained in stages (``--init``) shows the Adam steps and the wall time of all its
+    stages, and the rollout curriculum of the last one.
+    """
     rows = []
     for kind in shipped(system):
         info = card(system, kind)
         t = info["train_config"]
-        rows.append([LABELS[kind], f"{info['data']['n_steps']:,}", f"{t['steps']:,}",
+        stages = 1 + len(info.get("earlier_stages", []))
+        rows.append([LABELS[kind], f"{info['data']['n_steps']:,}",
+                     f"{adam_steps(info):,}" + (f" in {stages} stages" if stages > 1 else ""),
                      f"{t['rollout_start']} -> {t['rollout_end']}",
-                     f"{info['wall_time_s'] / 60:.0f} min", info["hardware"]])
+                     f"{info.get('wall_time_total_s', info['wall_time_s']) / 60:.0f} min",
+                     info["hardware"]])
     return markdown_table(["shipped model", "training data (steps)", "Adam steps",
                            "rollout curriculum", "training wall time", "hardware"], rows)
 

@@ -117,7 +117,11 @@ def test_training_table_has_a_row_per_shipped_model():
         lines = training_table(system).splitlines()
         assert len(lines) == 2 + len(shipped(system))
         for kind, line in zip(shipped(system), lines[2:], strict=True):
-            assert f"{card(system, kind)['train_config']['steps']:,}" in line
+            info = card(system, kind)
+            stages = info.get("earlier_stages", [])
+            total = info["train_config"]["steps"] + sum(s["step"] for s in stages)
+            assert f"| {total:,}" + (f" in {1 + len(stages)} stages |" if stages else " |") in line
+            assert f"| {info['data']['n_steps']:,} |" in line
 
 
 def test_a_shipped_model_rebuilt_as_a_checkpoint_predicts_the_same(tmp_path):
