@@ -74,11 +74,13 @@ def training_table(system: str) -> str:
         info = card(system, kind)
         t = info["train_config"]
         stages = 1 + len(info.get("earlier_stages", []))
+        # a card whose earlier stages lack a clock has no total: say the time is the last stage's
+        minutes = (f"{info['wall_time_total_s'] / 60:.0f} min" if "wall_time_total_s" in info
+                   else f"{info['wall_time_s'] / 60:.0f} min"
+                   + (" (last stage)" if stages > 1 else ""))
         rows.append([LABELS[kind], f"{info['data']['n_steps']:,}",
                      f"{adam_steps(info):,}" + (f" in {stages} stages" if stages > 1 else ""),
-                     f"{t['rollout_start']} -> {t['rollout_end']}",
-                     f"{info.get('wall_time_total_s', info['wall_time_s']) / 60:.0f} min",
-                     info["hardware"]])
+                     f"{t['rollout_start']} -> {t['rollout_end']}", minutes, info["hardware"]])
     return markdown_table(["shipped model", "training data (steps)", "Adam steps",
                            "rollout curriculum", "training wall time", "hardware"], rows)
 

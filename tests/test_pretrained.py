@@ -124,6 +124,20 @@ def test_training_table_has_a_row_per_shipped_model():
             assert f"| {info['data']['n_steps']:,} |" in line
 
 
+def test_training_table_says_when_a_staged_time_is_the_last_stage_only(monkeypatch):
+    import ekm_lite.pretrained as pretrained
+
+    staged = {"data": {"n_steps": 1000}, "hardware": "cpu", "wall_time_s": 120.0,
+              "train_config": {"steps": 10, "rollout_start": 1, "rollout_end": 5},
+              "earlier_stages": [{"step": 30, "wall_time": None}]}  # no clock: no total
+    monkeypatch.setattr(pretrained, "shipped", lambda system: ["koopman"])
+    monkeypatch.setattr(pretrained, "card", lambda system, kind: staged)
+    row = pretrained.training_table("toy").splitlines()[2]
+    assert "| 40 in 2 stages |" in row and "| 2 min (last stage) |" in row
+    staged["wall_time_total_s"] = 600.0
+    assert "| 10 min |" in pretrained.training_table("toy").splitlines()[2]
+
+
 def test_a_shipped_model_rebuilt_as_a_checkpoint_predicts_the_same(tmp_path):
     from ekm_lite.cli import earlier_stages
     from ekm_lite.pretrained import write_checkpoint
