@@ -23,10 +23,12 @@ of data. ``--chains`` trains on part of the data, to see how the error falls wit
 and ``--data-steps`` on more (``ekm-lite data quadruped --data-steps 2000000`` first: 50
 chains of 40,000 steps, each starting as the 10,000 of the default data do).
 ``--joint-speed 4 2.5 --chains 10`` asks whether slower joints make the fit easier: new data
-(100,000 steps) and held-out windows at each speed, the same way for each.
-``--toe-heights`` adds to every observation the heights of the four toes above the
-plane (forward kinematics of the base height, up axis and joint angles, by PyBullet): the
-contacts hinge on them, and a network must otherwise learn them from the joint angles.
+(100,000 steps) and held-out windows at each speed, the same way for each. ``--mirror yes``
+adds each chain's left-right mirror image (the robot is symmetric about its sagittal plane),
+twice the data at no simulation cost. ``--toe-heights`` adds to every observation the heights
+of the four toes above the plane (forward kinematics of the base height, up axis and joint
+angles, by PyBullet): the contacts hinge on them, and a network must otherwise learn them
+from the joint angles.
 
 Time: each probe is 4,000 steps of 1,024 windows on one thread, about 2 minutes (the toe
 heights of the 500,000 training states: about 40 s more).
@@ -45,7 +47,7 @@ from torch import nn
 
 from ekm_lite.evaluate import heldout_windows, quadruped_windows
 from ekm_lite.systems import Quadruped
-from ekm_lite.systems.quadruped import ACTUATED, OBSERVATIONS
+from ekm_lite.systems.quadruped import ACTUATED, OBSERVATIONS, mirror
 from ekm_lite.tables import markdown_table
 
 SCALE = 0.05  # m: the target (COM change) is fitted in these units
@@ -107,7 +109,8 @@ class Probe(nn.Module):
 
 def fit(structure: str, ahead: int, steps: int, seed: int = 0, toes: bool = False,
         width: int = 512, activation: str = "silu", lr: float = 1e-3, chains: int = 50,
-        joint_speed: float | None = None, data_steps: int = 500_000) -> dict:
+        joint_speed: float | None = None, data_steps: int = 500_000,
+        mirrored: bool = False) -> dict:
     """Train one probe and score it on the held-out windows (and on training transitions).
 
     Adam at ``lr``, dropped to ``lr / 5`` for the last quarter of the steps, on the first
@@ -115,6 +118,8 @@ def fit(structure: str, ahead: int, steps: int, seed: int = 0, toes: bool = Fals
     --data-steps`` makes and caches them; 10,000 steps each by default). With ``joint_speed``,
     on new data of that simulator instead: ``chains`` chains of 10,000 steps (seed 0) and 400
     held-out windows (seed 1), made as :func:`~ekm_lite.evaluate.quadruped_windows` makes them.
+    With ``mirrored``, the chains are followed by their left-right mirror images
+    (:func:`~ekm_lite.systems.quadruped.mirror`): twice the data at no simulation cost.
     """
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
@@ -128,6 +133,9 @@ def fit(structure: str, ahead: int, steps: int, seed: int = 0, toes: bool = Fals
         y, u = data.y, data.u
         windows = heldout_windows(400, 120, 8, system=sim)  # at 4 rad/s: quadruped_windows()
     start = time.perf_counter()
+    if mirrored:
+        y_m, u_m = mirror(y, u)
+        y, u = np.concatenate([y, y_m]), np.concatenate([u, u_m])  # (2C, L+1, n_y), (2C, L, n_u)
     if toes:
         y = np.concatenate([y, toe_heights(y)], -1)  # (C, L+1, n_y + 4)
     flat = y.reshape(-1, y.shape[-1])
@@ -170,8 +178,8 @@ def fit(structure: str, ahead: int, steps: int, seed: int = 0, toes: bool = Fals
     error, hold = np.abs(last + SCALE * change - truth), np.abs(last - truth)
     changed = [f"width {width}"] * (width != 512) + [activation] * (activation != "silu") + [
         f"lr {lr:g}"] * (lr != 1e-3) + ["toe heights"] * toes + [
-        f"{u.shape[0] * u.shape[1] // 1000:,}k training steps"] * (
-        u.shape[0] * u.shape[1] != 500_000) + (
+        f"{u.shape[0] * u.shape[1] // (1 + mirrored) // 1000:,}k training steps"] * (
+        u.shape[0] * u.shape[1] // (1 + mirrored) != 500_000) + ["mirrored"] * mirrored + (
         [] if joint_speed is None else [f"{joint_speed:g} rad/s"])
     return {"structure": ", ".join([structure, *changed]), "ahead": ahead,
             "steps": steps, "seconds": round(time.perf_counter() - start, 1),
@@ -212,6 +220,8 @@ def main() -> None:
                         help="new data at these hip and knee speeds (rad/s), a row each")
     parser.add_argument("--toe-heights", choices=("no", "yes", "both"), default="no",
                         help="add the four toe heights to the observations (both: a row each)")
+    parser.add_argument("--mirror", choices=("no", "yes", "both"), default="no",
+                        help="add the chains' left-right mirror images (both: a row each)")
     parser.add_argument("--json", type=Path, help="also store the rows and the command here")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -223,8 +233,10 @@ def main() -> None:
     net = {"width": args.width, "activation": args.activation, "lr": args.lr,
            "data_steps": args.data_steps}
     speeds = args.joint_speed or [None]
-    rows = [fit(s, k, args.steps, toes=t, chains=c, joint_speed=v, **net) for k in args.ahead
-            for s in args.structures for t in toes for c in args.chains for v in speeds]
+    mirrors = {"no": [False], "yes": [True], "both": [False, True]}[args.mirror]
+    rows = [fit(s, k, args.steps, toes=t, chains=c, joint_speed=v, mirrored=m, **net)
+            for k in args.ahead for s in args.structures for t in toes for c in args.chains
+            for v in speeds for m in mirrors]
     text = table(rows)
     print(f"# what the observations hold: the COM height k steps ahead, {len(rows)} probes on "
           f"the 400 held-out windows\n\n{text}")

@@ -40,7 +40,7 @@ from ekm_lite.pretrained import (
 )
 from ekm_lite.systems import DoubleWell, Quadruped
 from ekm_lite.systems.double_well import control_dataset
-from ekm_lite.systems.quadruped import OBSERVATIONS, upright_chains
+from ekm_lite.systems.quadruped import OBSERVATIONS, mirrored_chains, upright_chains
 from ekm_lite.train import TrainConfig, control_map_errors, train
 
 
@@ -53,6 +53,7 @@ class System:
     windows: Callable[[], Windows]  # the held-out windows of its cards
     eps: tuple[float, ...]  # horizon tolerances, in the units of the outputs
     head: tuple[str, ...]  # default supervised head
+    mirror: Callable[[TrajectorySet], TrajectorySet] | None = None  # data + their mirror images
 
 
 SYSTEMS = {
@@ -64,7 +65,7 @@ SYSTEMS = {
     "quadruped": System("quadruped",
                         lambda n, w: upright_chains(
                             Quadruped().dataset(n_steps=n, seed=0, workers=w)),
-                        quadruped_windows, (0.01, 0.02), OBSERVATIONS),
+                        quadruped_windows, (0.01, 0.02), OBSERVATIONS, mirrored_chains),
 }
 
 
@@ -116,7 +117,11 @@ def cmd_train(args) -> None:
     system = SYSTEMS[args.system]
     if args.threads:  # the whole command (training, its learning curve, the export's card)
         torch.set_num_threads(args.threads)
+    if args.mirror and system.mirror is None:
+        raise SystemExit(f"--mirror: the {args.system} has no mirror symmetry in ekm_lite")
     data = system.data(args.data_steps, args.workers)
+    if args.mirror:
+        data = system.mirror(data)
     torch.manual_seed(args.seed)  # the initialization; train() seeds the sampling
     model = make_model(args.model, args.config, n_y=data.y.shape[-1], n_u=data.u.shape[-1],
                        head=tuple(args.head or system.head), **overrides)
@@ -253,6 +258,8 @@ def main(argv: list[str] | None = None) -> None:
     t.add_argument("--threads", type=int, default=0)
     t.add_argument("--data-steps", type=int, default=500_000)
     t.add_argument("--workers", type=int, default=2, help="processes that simulate the data")
+    t.add_argument("--mirror", action="store_true",
+                   help="train on the data and their left-right mirror images (quadruped)")
     t.add_argument("--checkpoint-dir", default=None,
                    help="where resumable checkpoints go (default: <cache>/checkpoints)")
     t.add_argument("--export", action="store_true", help="store weights and card in the package")

@@ -49,3 +49,8 @@ def test_unknown_choices_are_refused(capsys):
     with pytest.raises(SystemExit):
         cli.main(["train", "double-well", "--model", "spline"])
     assert "invalid choice" in capsys.readouterr().err
+
+
+def test_mirror_is_refused_for_a_system_without_one():
+    with pytest.raises(SystemExit, match="no mirror symmetry"):
+        cli.main(["train", "double-well", "--model", "koopman", "--mirror", "--steps", "1"])

@@ -250,3 +250,63 @@ def test_simulate_from_observation_rejects_bad_input():
         sim.simulate_from_observation(tilted, np.zeros((2, 12)))
     with pytest.raises(ValueError, match=r"\[-1, 1\]"):
         sim.simulate_from_observation(y, np.full((2, 12), 1.5))
+
+
+def test_the_mirror_image_of_a_step_is_the_step_of_the_mirror_image():
+    from ekm_lite.systems.quadruped import mirror
+
+    sim = Quadruped()
+    run = sim.random_trajectory(40, seed=0)
+    for s in (0, 12, 24, 36):
+        u = run.u[s : s + 1]  # (1, 12)
+        step = sim.simulate_from_observation(run.y[s], u).y  # (2, 35)
+        of_mirror = sim.simulate_from_observation(*mirror(run.y[s], u)).y
+        mirrored, _ = mirror(step, u)
+        # a state that is not its own mirror image: the legs' angles differ side to side
+        assert np.abs(of_mirror[0, 11:23] - step[0, 11:23]).max() > 0.1
+        # the COM height agrees to a tenth of a millimetre (the 2 cm band: 200 times that),
+        # the joint angles to a milliradian
+        assert abs(mirrored[1, 0] - of_mirror[1, 0]) < 1e-4
+        np.testing.assert_allclose(mirrored[1, 11:23], of_mirror[1, 11:23], atol=1e-3)
+
+
+def test_mirror_is_an_involution_that_swaps_the_sides():
+    from ekm_lite.systems.quadruped import mirror
+
+    rng = np.random.default_rng(0)
+    y = rng.normal(size=(4, 3, 35)).astype(np.float32)
+    u = rng.uniform(-1, 1, (4, 2, 12)).astype(np.float32)
+    y_m, u_m = mirror(y, u)
+    assert y_m.dtype == np.float32 and u_m.shape == u.shape
+    back_y, back_u = mirror(y_m, u_m)
+    assert np.array_equal(back_y, y) and np.array_equal(back_u, u)
+    q = OBSERVATIONS.index
+    assert np.array_equal(y_m[..., q("com_height")], y[..., q("com_height")])
+    assert np.array_equal(y_m[..., q("up_y")], -y[..., q("up_y")])
+    assert np.array_equal(y_m[..., q("omega_y")], y[..., q("omega_y")])  # pitch rate kept
+    # front left (joints 0, 1, 2) <-> front right (8, 9, 10): abduction flips, hip keeps
+    assert np.array_equal(y_m[..., q("q8")], -y[..., q("q0")])
+    assert np.array_equal(y_m[..., q("dq9")], y[..., q("dq1")])
+    assert np.array_equal(u_m[..., ACTUATED.index(0)], -u[..., ACTUATED.index(8)])
+    with pytest.raises(ValueError, match="last dimension 12"):
+        mirror(y, u[..., :11])
+
+
+def test_mirrored_chains_doubles_the_data_and_mirrors_the_head_by_name():
+    from ekm_lite.data import TrajectorySet
+    from ekm_lite.systems.quadruped import mirror, mirrored_chains
+
+    rng = np.random.default_rng(1)
+    y = rng.normal(size=(3, 5, 35)).astype(np.float32)
+    u = rng.uniform(-1, 1, (3, 4, 12)).astype(np.float32)
+    names = ("com_height", "q8", "q0", "up_y")  # any order, each with its mirror image
+    head = y[..., [OBSERVATIONS.index(n) for n in names]]
+    data = mirrored_chains(TrajectorySet(y, u, head, names, {"system": "quadruped"}))
+    assert data.y.shape == (6, 5, 35) and data.params["mirrored"] is True
+    y_m, u_m = mirror(y, u)
+    assert np.array_equal(data.y[3:], y_m) and np.array_equal(data.u[3:], u_m)
+    assert np.array_equal(data.head[3:], y_m[..., [OBSERVATIONS.index(n) for n in names]])
+    with pytest.raises(ValueError, match=r"mirror images \['q8'\]"):
+        mirrored_chains(TrajectorySet(y, u, head[..., 2:3], ("q0",)))
+    with pytest.raises(ValueError, match="not observations"):
+        mirrored_chains(TrajectorySet(y, u, head[..., :1], ("x",)))

@@ -52,6 +52,18 @@ OBSERVATIONS = (
     + tuple(f"vel_{a}" for a in "xyz") + tuple(f"omega_{a}" for a in "xyz")
     + tuple(f"q{j}" for j in ACTUATED) + tuple(f"dq{j}" for j in ACTUATED))
 
+# The left-right mirror (body y -> -y). The legs are 0-2 front left, 4-6 back left, 8-10 front
+# right, 12-14 back right, with the same joint axes on both sides: an abduction angle (about x)
+# changes sign under the mirror, a hip or knee angle (about y) does not.
+_MIRROR_U = np.array([6, 7, 8, 9, 10, 11, 0, 1, 2, 3, 4, 5])  # control k <- control _MIRROR_U[k]
+_MIRROR_U_SIGN = np.array([-1.0, 1.0, 1.0] * 4)
+_MIRROR_Y = np.concatenate([np.arange(11), 11 + _MIRROR_U, 23 + _MIRROR_U])
+_MIRROR_Y_SIGN = np.concatenate([[1.0, 1.0],  # COM and base height
+                                 [1.0, -1.0, 1.0],  # up axis: a vector
+                                 [1.0, -1.0, 1.0],  # linear velocity: a vector
+                                 [-1.0, 1.0, -1.0],  # angular velocity: a pseudovector
+                                 _MIRROR_U_SIGN, _MIRROR_U_SIGN])  # joint angles and speeds
+
 
 @contextlib.contextmanager
 def _silent_stdout():
@@ -567,6 +579,61 @@ class Quadruped:
             client.disconnect()
         return Trajectory(np.stack(ys), u, np.array(coms), np.array(tips),
                           images if frames else None), states
+
+def mirror(y: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The left-right mirror image of observations (..., 35) and controls (..., 12).
+
+    The widened robot is symmetric about its sagittal plane (body y -> -y): its left and right
+    legs swap, each abduction angle, speed and control changes sign, the hips and knees keep
+    theirs, and so do the heights; the up axis and the linear velocity lose their y, the
+    angular velocity its x and z. The mirror of a run is a run of the same physics (PyBullet
+    agrees to micrometres of COM height one step ahead: ``tests/test_quadruped.py``).
+    Mirroring twice gives the input back; the dtype is kept.
+
+    Raises:
+        ValueError: a last axis that is not 35 (observations) or 12 (controls).
+
+    Example:
+        >>> y, u = np.zeros((3, 35)), np.eye(12)[:2]
+        >>> float(mirror(y, u)[1][0, 6]), float(mirror(*mirror(y, u))[1][0, 0])
+        (-1.0, 1.0)
+    """
+    y, u = np.asarray(y), np.asarray(u)
+    for name, array, size in (("observations", y, len(OBSERVATIONS)),
+                              ("controls", u, len(ACTUATED))):
+        if array.ndim < 1 or array.shape[-1] != size:
+            raise ValueError(f"{name} must have last dimension {size}, got shape {array.shape}")
+    return (y[..., _MIRROR_Y] * _MIRROR_Y_SIGN.astype(y.dtype),
+            u[..., _MIRROR_U] * _MIRROR_U_SIGN.astype(u.dtype))
+
+
+def mirrored_chains(data: TrajectorySet) -> TrajectorySet:
+    """The chains of a quadruped dataset followed by their mirror images (twice the chains).
+
+    A mirrored chain (:func:`mirror`) is a run the simulator could have made, so the data
+    double at no simulation cost: the training lever ``ekm-lite train quadruped --mirror``.
+    The head's columns must be observations, by name, whose mirror images are in the head too
+    (all 35, or a left-right symmetric choice of them); ``params`` records ``"mirrored": True``.
+
+    Raises:
+        ValueError: a head column that is not an observation, or one whose mirror image is
+            not in the head.
+    """
+    names = list(data.head_names)
+    unknown = [n for n in names if n not in OBSERVATIONS]
+    if unknown:
+        raise ValueError(f"cannot mirror head columns that are not observations: {unknown}")
+    source = [OBSERVATIONS[_MIRROR_Y[OBSERVATIONS.index(n)]] for n in names]
+    lacking = sorted({s for s in source if s not in names})
+    if lacking:
+        raise ValueError(f"the head lacks the mirror images {lacking} of its columns")
+    sign = np.array([_MIRROR_Y_SIGN[OBSERVATIONS.index(n)] for n in names], data.head.dtype)
+    head = data.head[..., [names.index(s) for s in source]] * sign
+    y, u = mirror(data.y, data.u)
+    return TrajectorySet(np.concatenate([data.y, y]), np.concatenate([data.u, u]),
+                         np.concatenate([data.head, head]), data.head_names,
+                         {**data.params, "mirrored": True})
+
 
 def upright_chains(data: TrajectorySet) -> TrajectorySet:
     """The chains of a quadruped dataset in which the body never turns past vertical.
