@@ -1,7 +1,7 @@
 """Do the quadruped models underfit or overfit? One step ahead on seen, mirrored and unseen data.
 
     python benchmarks/quadruped_fit.py --data-steps 1000000 --json book/data/quadruped_fit.json
-    python benchmarks/quadruped_fit.py --checkpoint ~/.cache/ekm_lite/checkpoints/X/quadruped_extended.ckpt
+    python benchmarks/quadruped_fit.py --checkpoint ~/.cache/ekm_lite/checkpoints/RUN/*.ckpt
 
 A model whose error on its own training transitions is far below its error on held-out ones
 has learned what it saw and needs more data (or a prior that generalizes); one that misses
@@ -32,7 +32,7 @@ from _record import store
 
 from ekm_lite.data import TrajectorySet, Windows, make_windows
 from ekm_lite.evaluate import predict_windows, quadruped_windows
-from ekm_lite.pretrained import available, load_pretrained
+from ekm_lite.pretrained import LABELS, available, load_pretrained
 from ekm_lite.systems import Quadruped
 from ekm_lite.systems.quadruped import OBSERVATIONS, mirror
 from ekm_lite.tables import markdown_table
@@ -99,8 +99,8 @@ def main() -> None:
             state = torch.load(path.expanduser(), map_location="cpu", weights_only=False)
             models[str(path)] = build_from_checkpoint(state).eval()
     else:
-        models = {kind: load_pretrained("quadruped", kind)
-                  for system, kind in available() if system == "quadruped"}
+        kinds = [kind for kind in LABELS if ("quadruped", kind) in available()]
+        models = {LABELS[kind]: load_pretrained("quadruped", kind) for kind in kinds}
     rows = [measure(name, model, data, heldout) for name, model in models.items()]
     text = table(rows)
     print("# one-step COM error (cm, median / p90): seen, mirrored and unseen transitions\n")
