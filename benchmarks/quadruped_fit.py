@@ -1,13 +1,13 @@
 """Do the quadruped models underfit or overfit? One step ahead on seen, mirrored and unseen data.
 
     python benchmarks/quadruped_fit.py --data-steps 1000000 --json book/data/quadruped_fit.json
-    python benchmarks/quadruped_fit.py --checkpoint ~/.cache/ekm_lite/checkpoints/RUN/*.ckpt
+    python benchmarks/quadruped_fit.py --checkpoint "a run=path/to/quadruped_extended.ckpt"
 
 A model whose error on its own training transitions is far below its error on held-out ones
 has learned what it saw and needs more data (or a prior that generalizes); one that misses
 both alike is short of fitting (capacity, steps), and more data of the same kind will not
-sharpen it. For each shipped quadruped model (or a checkpoint), the COM error one step ahead
-(median and 90th percentile, cm) on three sets:
+sharpen it. For each shipped quadruped model (and each ``--checkpoint NAME=PATH``, a row named
+NAME), the COM error one step ahead (median and 90th percentile, cm) on three sets:
 
 - **training transitions**: windows from the first 10,000 steps of each of the 50 training
   chains. Every shipped model trained on them: each dataset's chains (``--data-steps``, any
@@ -84,8 +84,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data-steps", type=int, default=500_000,
                         help="which cached training data to read the seen steps from")
-    parser.add_argument("--checkpoint", type=Path, nargs="+",
-                        help="measure these checkpoints instead of the shipped models")
+    parser.add_argument("--checkpoint", nargs="+", default=[], metavar="NAME=PATH",
+                        help="also measure these checkpoints, in rows named NAME")
     parser.add_argument("--json", type=Path, help="also store the rows and the command here")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -93,14 +93,14 @@ def main() -> None:
         parser.error(f"--data-steps must be a multiple of 50 and at least {50 * SEEN:,}")
     data = Quadruped().dataset(n_steps=args.data_steps, progress=False)
     heldout = quadruped_windows()
-    if args.checkpoint:
-        models = {}
-        for path in args.checkpoint:
-            state = torch.load(path.expanduser(), map_location="cpu", weights_only=False)
-            models[str(path)] = build_from_checkpoint(state).eval()
-    else:
-        kinds = [kind for kind in LABELS if ("quadruped", kind) in available()]
-        models = {LABELS[kind]: load_pretrained("quadruped", kind) for kind in kinds}
+    kinds = [kind for kind in LABELS if ("quadruped", kind) in available()]
+    models = {LABELS[kind]: load_pretrained("quadruped", kind) for kind in kinds}
+    for pair in args.checkpoint:
+        name, sep, path = pair.partition("=")
+        if not sep or not name or not path:
+            parser.error(f"--checkpoint takes NAME=PATH, got {pair!r}")
+        state = torch.load(Path(path).expanduser(), map_location="cpu", weights_only=False)
+        models[name] = build_from_checkpoint(state).eval()
     rows = [measure(name, model, data, heldout) for name, model in models.items()]
     text = table(rows)
     print("# one-step COM error (cm, median / p90): seen, mirrored and unseen transitions\n")
