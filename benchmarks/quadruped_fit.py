@@ -17,8 +17,8 @@ NAME), the COM error one step ahead (median and 90th percentile, cm) on three se
   as valid (the robot is left-right symmetric);
 - **the 400 held-out windows** (data seed 1), the first predicted step.
 
-Holding the last height is the floor on each set. Takes about a minute per model on one core
-after the data and the held-out windows are cached.
+Holding the last height is the floor on each set. Takes a few seconds per model on one core
+once the data and the held-out windows are cached.
 """
 
 from __future__ import annotations

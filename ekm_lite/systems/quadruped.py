@@ -580,6 +580,7 @@ class Quadruped:
         return Trajectory(np.stack(ys), u, np.array(coms), np.array(tips),
                           images if frames else None), states
 
+
 def mirror(y: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The left-right mirror image of observations (..., 35) and controls (..., 12).
 
