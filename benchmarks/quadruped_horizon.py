@@ -29,7 +29,7 @@ import torch
 from _record import store
 
 from ekm_lite.baselines import EDMDc, HoldLast, Identity, OracleQuadruped, TimeDelay
-from ekm_lite.cli import SYSTEMS
+from ekm_lite.cli import DATA_CHAINS, SYSTEMS
 from ekm_lite.evaluate import quadruped_windows, window_horizons
 from ekm_lite.metrics import format_table, horizon_stats
 from ekm_lite.pretrained import LABELS, load_pretrained, shipped, training_table
@@ -57,7 +57,7 @@ def main() -> None:
                 OracleQuadruped(windows, delta))
     else:
         windows = quadruped_windows(n_windows=args.windows)
-    data = SYSTEMS["quadruped"].data(500_000, args.workers)  # the models' training data
+    data = SYSTEMS["quadruped"].data(500_000, args.workers, DATA_CHAINS)  # the EDMD fits' data
     predictors["hold the last COM height"] = HoldLast(0, "com_height")
     fit_times = {}
     for T in (1, 2):

@@ -49,22 +49,32 @@ class System:
     """What the command line needs to know about a system."""
 
     name: str  # file prefix of its pretrained models
-    data: Callable[[int, int], TrajectorySet]  # (n_steps, workers) -> the training data
+    data: Callable[[int, int, int], TrajectorySet]  # (n_steps, workers, n_chains) -> data
     windows: Callable[[], Windows]  # the held-out windows of its cards
     eps: tuple[float, ...]  # horizon tolerances, in the units of the outputs
     head: tuple[str, ...]  # default supervised head
     mirror: Callable[[TrajectorySet], TrajectorySet] | None = None  # data + their mirror images
 
 
+DATA_CHAINS = 50  # independent simulated runs the training data are cut into (--data-chains)
+
+
+def _control_data(n_steps: int, n_chains: int) -> TrajectorySet:
+    if n_chains != DATA_CHAINS:  # control_dataset lays out its chains by its own recipe
+        raise SystemExit("--data-chains: the double-well-control data fix their own chains")
+    return control_dataset(n_steps=n_steps, seed=0)
+
+
 SYSTEMS = {
-    "double-well": System("double_well", lambda n, w: DoubleWell().dataset(n_steps=n, seed=0),
+    "double-well": System("double_well",
+                          lambda n, w, c: DoubleWell().dataset(n_steps=n, n_chains=c, seed=0),
                           heldout_windows, (0.1, 0.2), ("x", "v")),
     "double-well-control": System("double_well_control",
-                                  lambda n, w: control_dataset(n_steps=n, seed=0),
+                                  lambda n, w, c: _control_data(n, c),
                                   heldout_windows, (0.1, 0.2), ("x", "v")),
     "quadruped": System("quadruped",
-                        lambda n, w: upright_chains(
-                            Quadruped().dataset(n_steps=n, seed=0, workers=w)),
+                        lambda n, w, c: upright_chains(
+                            Quadruped().dataset(n_steps=n, n_chains=c, seed=0, workers=w)),
                         quadruped_windows, (0.01, 0.02), OBSERVATIONS, mirrored_chains),
 }
 
@@ -119,7 +129,7 @@ def cmd_train(args) -> None:
         torch.set_num_threads(args.threads)
     if args.mirror and system.mirror is None:
         raise SystemExit(f"--mirror: the {args.system} has no mirror symmetry in ekm_lite")
-    data = system.data(args.data_steps, args.workers)
+    data = system.data(args.data_steps, args.workers, args.data_chains)
     if args.mirror:
         data = system.mirror(data)
     torch.manual_seed(args.seed)  # the initialization; train() seeds the sampling
@@ -192,7 +202,7 @@ def earlier_stages(checkpoint: Path) -> list[dict]:
 
 
 def cmd_data(args) -> None:
-    data = SYSTEMS[args.system].data(args.data_steps, args.workers)
+    data = SYSTEMS[args.system].data(args.data_steps, args.workers, args.data_chains)
     print(f"{args.system}: y {data.y.shape}, u {data.u.shape}, head {data.head_names}")
 
 
@@ -257,6 +267,9 @@ def main(argv: list[str] | None = None) -> None:
     t.add_argument("--device", default="cpu")
     t.add_argument("--threads", type=int, default=0)
     t.add_argument("--data-steps", type=int, default=500_000)
+    t.add_argument("--data-chains", type=int, default=DATA_CHAINS,
+                   help="independent simulated runs the data are cut into (more: shorter runs, "
+                        "more of the states near each run's start)")
     t.add_argument("--workers", type=int, default=2, help="processes that simulate the data")
     t.add_argument("--mirror", action="store_true",
                    help="train on the data and their left-right mirror images (quadruped)")
@@ -268,6 +281,9 @@ def main(argv: list[str] | None = None) -> None:
     d = sub.add_parser("data", help="generate (or load) a system's training data")
     d.add_argument("system", choices=SYSTEMS)
     d.add_argument("--data-steps", type=int, default=500_000)
+    d.add_argument("--data-chains", type=int, default=DATA_CHAINS,
+                   help="independent simulated runs the data are cut into (more: shorter runs, "
+                        "more of the states near each run's start)")
     d.add_argument("--workers", type=int, default=2)
     d.set_defaults(func=cmd_data)
     e = sub.add_parser("evaluate", help="horizons of a shipped model on held-out windows")

@@ -54,3 +54,10 @@ def test_unknown_choices_are_refused(capsys):
 def test_mirror_is_refused_for_a_system_without_one():
     with pytest.raises(SystemExit, match="no mirror symmetry"):
         cli.main(["train", "double-well", "--model", "koopman", "--mirror", "--steps", "1"])
+
+
+def test_data_chains_cut_the_data_into_that_many_runs(package_dir, capsys):
+    cli.main(["data", "double-well", "--data-steps", "4000", "--data-chains", "8"])
+    assert "y (8, 501, 1)" in capsys.readouterr().out  # 8 runs of 500 steps, 501 observations
+    with pytest.raises(SystemExit, match="fix their own chains"):
+        cli.main(["data", "double-well-control", "--data-steps", "4000", "--data-chains", "8"])
