@@ -1,12 +1,16 @@
-"""Time per training step of the double well's Extended model, with and without consistency.
+"""Time per training step of an Extended model, with and without consistency.
 
     python benchmarks/train_step.py                  # about 2 minutes on one core
+    python benchmarks/train_step.py --system quadruped --batch 256 512 1024 \
+        --rollouts 1 13 25 --variants 0 2 5          # about 10 minutes
 
 The latent consistency term lifts the true history once more for every rollout step it
 covers; ``--consistency-steps K`` covers K of them, drawn at random each step. This table
 times one Adam step (the loss of :func:`ekm_lite.train.objective`, its backward pass and the
 update) at the shipped model's sizes and batch, on one thread, for the rollout lengths of its
-training chain, so that a card's wall time can be read against the cost of each term.
+training chain, so that a card's wall time can be read against the cost of each term. With
+``--system quadruped`` it times the shipped quadruped Extended model's sizes (35 observations,
+all of them supervised, history 1) on its training data, for each ``--batch``.
 """
 
 from __future__ import annotations
@@ -16,22 +20,37 @@ import time
 
 import torch
 
+from ekm_lite.cli import DATA_CHAINS, SYSTEMS
 from ekm_lite.models import make_model
-from ekm_lite.systems.double_well import DoubleWell
 from ekm_lite.tables import markdown_table
 from ekm_lite.train import TrainConfig, WindowSampler, objective
 
-SIZES = dict(n_z=64, lift_width=256, icnn_width=128, map_width=128, bound_decoder=False)
-VARIANTS = {"no consistency term": (0.0, 0),
-            "consistency on every step": (1.0, 0),
-            "consistency on 5 random steps": (1.0, 5)}
+SIZES = {  # the shipped Extended models' sizes (their cards' --set options)
+    "double-well": dict(n_z=64, lift_width=256, icnn_width=128, map_width=128,
+                        bound_decoder=False),
+    "quadruped": dict(n_z=128, lift_width=256, icnn_width=128, map_width=128,
+                      bound_decoder=False, observed_head=35, history=1),
+}
 
 
-def seconds_per_step(sampler: WindowSampler, rollout: int, weight: float, steps_covered: int,
-                     batch: int, repeats: int) -> float:
-    """Median wall time of one Adam step over ``repeats`` steps, after two warm-up steps."""
+def variant_name(steps_covered: int) -> str:
+    """The table's name of a consistency variant (-1: no term, 0: every step, K: K steps)."""
+    if steps_covered < 0:
+        return "no consistency term"
+    return ("consistency on every step" if steps_covered == 0
+            else f"consistency on {steps_covered} random steps")
+
+
+def build(system: str, n_y: int, n_u: int):
+    """A freshly initialized Extended model of ``system``'s shipped sizes."""
     torch.manual_seed(0)
-    model = make_model("extended", "small", **SIZES)
+    return make_model("extended", "small", n_y=n_y, n_u=n_u, head=SYSTEMS[system].head,
+                      **SIZES[system])
+
+
+def seconds_per_step(sampler: WindowSampler, model, rollout: int, weight: float,
+                     steps_covered: int, batch: int, repeats: int) -> float:
+    """Median wall time of one Adam step over ``repeats`` steps, after two warm-up steps."""
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-4)
     config = TrainConfig(consistency_weight=weight, consistency_steps=steps_covered)
     generator = torch.Generator().manual_seed(0)
@@ -50,22 +69,30 @@ def seconds_per_step(sampler: WindowSampler, rollout: int, weight: float, steps_
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--system", choices=tuple(SIZES), default="double-well")
     parser.add_argument("--rollouts", type=int, nargs="+", default=[10, 30, 60])
-    parser.add_argument("--batch", type=int, default=256)
+    parser.add_argument("--batch", type=int, nargs="+", default=[256])
+    parser.add_argument("--variants", type=int, nargs="+", default=[-1, 0, 5],
+                        help="consistency steps covered (-1: no term, 0: every step)")
+    parser.add_argument("--data-steps", type=int, default=500_000)
     parser.add_argument("--repeats", type=int, default=15)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    data = DoubleWell().dataset(progress=False)
-    sampler = WindowSampler(data, history=2, max_rollout=max(args.rollouts), device="cpu",
-                            generator=torch.Generator().manual_seed(0))
+    data = SYSTEMS[args.system].data(args.data_steps, 2, DATA_CHAINS)  # cached after a first run
+    n_y, n_u = data.y.shape[-1], data.u.shape[-1]
+    history = build(args.system, n_y, n_u).history
+    sampler = WindowSampler(data, history=history, max_rollout=max(args.rollouts),
+                            device="cpu", generator=torch.Generator().manual_seed(0))
     rows = []
-    for name, (weight, steps_covered) in VARIANTS.items():
-        cells = [seconds_per_step(sampler, n, weight, steps_covered, args.batch, args.repeats)
-                 for n in args.rollouts]
-        rows.append([name, *(f"{1000 * s:.0f}" for s in cells)])
-    print(f"# one Adam step of the double-well Extended model (batch {args.batch}, one thread), "
-          "median ms")
-    print(markdown_table(["loss", *(f"rollout {n}" for n in args.rollouts)], rows))
+    for batch in args.batch:
+        for covered in args.variants:
+            weight = 0.0 if covered < 0 else 1.0
+            cells = [seconds_per_step(sampler, build(args.system, n_y, n_u), n, weight,
+                                      max(covered, 0), batch, args.repeats)
+                     for n in args.rollouts]
+            rows.append([f"{batch:,}", variant_name(covered), *(f"{1000 * s:.0f}" for s in cells)])
+    print(f"# one Adam step of the {args.system} Extended model (one thread), median ms")
+    print(markdown_table(["batch", "loss", *(f"rollout {n}" for n in args.rollouts)], rows))
 
 
 if __name__ == "__main__":
