@@ -1,8 +1,8 @@
 """Time per training step of an Extended model, with and without consistency.
 
     python benchmarks/train_step.py                  # about 2 minutes on one core
-    python benchmarks/train_step.py --system quadruped --batch 256 512 1024 \
-        --rollouts 1 13 25 --variants 0 2 5          # about 10 minutes
+    python benchmarks/train_step.py --system quadruped --data-steps 1000000 \
+        --batch 256 1024 --rollouts 1 13 25 --variants -1 2 5 --repeats 7   # a few minutes
 
 The latent consistency term lifts the true history once more for every rollout step it
 covers; ``--consistency-steps K`` covers K of them, drawn at random each step. This table
@@ -10,7 +10,9 @@ times one Adam step (the loss of :func:`ekm_lite.train.objective`, its backward 
 update) at the shipped model's sizes and batch, on one thread, for the rollout lengths of its
 training chain, so that a card's wall time can be read against the cost of each term. With
 ``--system quadruped`` it times the shipped quadruped Extended model's sizes (35 observations,
-all of them supervised, history 1) on its training data, for each ``--batch``.
+all of them supervised, history 1) on its training data, for each ``--batch``. On a shared
+2-core machine these single-thread times varied by up to a third between repeats of the same
+command; read them as proportions, and time whole runs for anything finer.
 """
 
 from __future__ import annotations
