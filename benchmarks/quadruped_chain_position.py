@@ -30,8 +30,8 @@ import numpy as np
 import torch
 from _record import store
 
+from ekm_lite.cli import SYSTEMS
 from ekm_lite.evaluate import WINDOWS_PER_CHAIN, horizons, quadruped_windows
-from ekm_lite.systems import Quadruped
 from ekm_lite.tables import markdown_table
 from ekm_lite.train import build_from_checkpoint
 
@@ -50,7 +50,7 @@ def _spans(length: int) -> list[tuple[int, int]]:
 
 def training_positions(n_steps: int, n_chains: int, workers: int) -> dict:
     """Share of transitions and median |COM move| a step, by span of steps since burn-in."""
-    data = Quadruped().dataset(n_steps=n_steps, n_chains=n_chains, seed=0, workers=workers)
+    data = SYSTEMS["quadruped"].data(n_steps, workers, n_chains)  # as `ekm-lite train` sees it
     move = 100 * np.abs(np.diff(data.y[..., 0], axis=1))  # (C, L) cm, COM move per step
     spans = _spans(move.shape[1])
     return {"run_length": int(move.shape[1]), "spans": spans,
