@@ -16,7 +16,7 @@ later in a run than any held-out window. This script measures both:
     python benchmarks/quadruped_chain_position.py --data 1000000:50 1000000:400 \\
         --json book/data/quadruped_chain_position.json
 
-The training data are read from the cache (simulated first if missing: about 45 minutes for
+The training data are read from the cache (simulated first if missing: about 31 minutes for
 1,000,000 steps on two cores).
 """
 

@@ -79,6 +79,16 @@ SYSTEMS = {
 }
 
 
+def _data_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of the training data, shared by ``train`` and ``data``."""
+    parser.add_argument("--data-steps", type=int, default=500_000)
+    parser.add_argument("--data-chains", type=int, default=DATA_CHAINS,
+                        help="independent simulated runs the data are cut into (more: shorter "
+                             "runs, more of the states near each run's start)")
+    parser.add_argument("--workers", type=int, default=2,
+                        help="processes that simulate the data")
+
+
 def _value(text: str):
     if text.lower() in ("true", "false"):
         return text.lower() == "true"
@@ -266,11 +276,7 @@ def main(argv: list[str] | None = None) -> None:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--device", default="cpu")
     t.add_argument("--threads", type=int, default=0)
-    t.add_argument("--data-steps", type=int, default=500_000)
-    t.add_argument("--data-chains", type=int, default=DATA_CHAINS,
-                   help="independent simulated runs the data are cut into (more: shorter runs, "
-                        "more of the states near each run's start)")
-    t.add_argument("--workers", type=int, default=2, help="processes that simulate the data")
+    _data_arguments(t)
     t.add_argument("--mirror", action="store_true",
                    help="train on the data and their left-right mirror images (quadruped)")
     t.add_argument("--checkpoint-dir", default=None,
@@ -280,11 +286,7 @@ def main(argv: list[str] | None = None) -> None:
     t.set_defaults(func=cmd_train)
     d = sub.add_parser("data", help="generate (or load) a system's training data")
     d.add_argument("system", choices=SYSTEMS)
-    d.add_argument("--data-steps", type=int, default=500_000)
-    d.add_argument("--data-chains", type=int, default=DATA_CHAINS,
-                   help="independent simulated runs the data are cut into (more: shorter runs, "
-                        "more of the states near each run's start)")
-    d.add_argument("--workers", type=int, default=2)
+    _data_arguments(d)
     d.set_defaults(func=cmd_data)
     e = sub.add_parser("evaluate", help="horizons of a shipped model on held-out windows")
     e.add_argument("system", choices=SYSTEMS)

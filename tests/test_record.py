@@ -9,10 +9,11 @@ BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
 WRITE_ROW = """
 import argparse, sys
+from pathlib import Path
 sys.path.insert(0, sys.argv[1])
 from _record import record_row
 args = argparse.Namespace(name=sys.argv[3], lever="", baseline="")
-record_row(__import__("pathlib").Path(sys.argv[2]), args, {"value": sys.argv[3]})
+record_row(Path(sys.argv[2]), args, {"value": sys.argv[3]})
 """
 
 
