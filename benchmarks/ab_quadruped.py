@@ -16,15 +16,16 @@ beside the probes; rows recorded before this column show n/a.
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import torch
 from _record import ab_arguments, record_row
+from quadruped_fit import one_step_errors, stats
 
-from ekm_lite.data import Windows
 from ekm_lite.diagnose import diagnose
-from ekm_lite.evaluate import predict_windows, quadruped_windows
+from ekm_lite.evaluate import quadruped_windows
 from ekm_lite.systems.quadruped import OBSERVATIONS
 from ekm_lite.tables import markdown_table
 from ekm_lite.train import build_from_checkpoint
@@ -35,15 +36,15 @@ EPS = (0.01, 0.02, 0.05)  # meters
 STEPS = (1, 10, 30, 60, 120)  # where the median COM error is reported
 
 
-def measure(checkpoint: Path) -> dict:
-    """A checkpoint's model on the first 300 held-out windows."""
+def measure(checkpoint: Path, build: Callable[[dict], torch.nn.Module] = build_from_checkpoint
+            ) -> dict:
+    """A checkpoint's model on the first 300 held-out windows; ``build`` makes the model from
+    the checkpoint's state (a kind outside the library brings its own)."""
     state = torch.load(checkpoint, map_location="cpu", weights_only=False)
-    model = build_from_checkpoint(state).eval()
+    model = build(state).eval()
     every = quadruped_windows()  # the 400 held-out windows
     windows = every.subset(np.arange(N_WINDOWS))
-    first = Windows(every.y_hist, every.u_hist, every.u_future[:, :1], every.head[:, :1])
-    one_step = np.abs(predict_windows(model, first)[:, 0, 0]
-                      - first.head[:, 0, 0])  # (400,) |COM error| one step ahead, m
+    one_step = one_step_errors(model, every)  # (400,) |COM error| one step ahead, cm
     d = diagnose(model, windows, windows.y_hist[:, -1], OBSERVATIONS, eps=EPS)
     lift = {name: d.lift_error[name]["median"] for name in ("com_height", "base_height", "up_z")
             if name in d.lift_error}
@@ -56,8 +57,7 @@ def measure(checkpoint: Path) -> dict:
         # a diverged model's error is stored as None (JSON null), not NaN
         "error_median_at": {str(k): float(d.error_median[k - 1])
                             if np.isfinite(d.error_median[k - 1]) else None for k in STEPS},
-        "one_step_cm": {"median": 100 * float(np.median(one_step)),
-                        "p90": 100 * float(np.percentile(one_step, 90))},
+        "one_step_cm": stats(one_step),
         "curve": state["extra"].get("curve", []),
     }
 

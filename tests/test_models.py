@@ -140,3 +140,16 @@ def test_an_observed_head_is_the_last_observation_exactly(tiny_model, kind):
     torch.testing.assert_close(model.head(z)[:, 0], y[:, -1, 0])
     with pytest.raises(ValueError, match="observed_head"):
         make_model(kind, "small", observed_head=2)  # the double well observes one quantity
+
+
+def test_a_fully_observed_state_has_no_lifting_network(tiny_model):
+    """observed_head == n_z: z is the normalized last observation (here a linear model of the
+    observations, DMDc's form), and nothing else is lifted."""
+    model = tiny_model("koopman", n_y=2, head=("x", "v"), n_z=2, observed_head=2)
+    assert model.lift_net is None
+    model.head_mean.copy_(torch.tensor([0.3, -1.0]))
+    model.head_scale.copy_(torch.tensor([2.0, 4.0]))
+    y, u = torch.randn(5, 3, 2), torch.rand(5, 2, 1) * 2 - 1
+    z = model.lift(y, u)
+    torch.testing.assert_close(z, (y[:, -1] - model.head_mean) / model.head_scale)
+    torch.testing.assert_close(model.head(z), y[:, -1])

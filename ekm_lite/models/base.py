@@ -32,7 +32,9 @@ class ModelConfig:
         observed_head: how many leading head quantities are the leading observations (the
             double well's x is its y). Their lifted coordinates are the normalized last
             observation, exactly, and the lifting network adds only the other coordinates
-            (0: the network lifts every coordinate, as in the paper).
+            (0: the network lifts every coordinate, as in the paper). With ``observed_head ==
+            n_z`` there is no lifting network: z is the normalized last observation itself
+            (a model of the observations, no lift; ``benchmarks/quadruped_reference.py``).
     """
 
     n_y: int = 1
@@ -73,8 +75,9 @@ class LiftedModel(nn.Module):
         super().__init__()
         self.config = config
         c = config
-        self.lift_net = ResidualMLP((c.history + 1) * c.n_y + c.history * c.n_u,
-                                    c.n_z - c.observed_head, c.lift_width, c.lift_depth)
+        self.lift_net = None if c.n_z == c.observed_head else ResidualMLP(
+            (c.history + 1) * c.n_y + c.history * c.n_u, c.n_z - c.observed_head,
+            c.lift_width, c.lift_depth)  # None: z is the observation (observed_head == n_z)
         self.register_buffer("y_mean", torch.zeros(c.n_y))
         self.register_buffer("y_scale", torch.ones(c.n_y))
         self.register_buffer("u_low", -torch.ones(c.n_u))
@@ -114,14 +117,14 @@ class LiftedModel(nn.Module):
     # ------------------------------------------------------------------ the model
     def lift(self, y_hist: torch.Tensor, u_hist: torch.Tensor) -> torch.Tensor:
         """phi: (B, T+1, n_y), (B, T, n_u) physical -> (B, n_z) lifted state."""
+        k = self.config.observed_head
+        observed = (y_hist[:, -1, :k] - self.head_mean[:k]) / self.head_scale[:k]  # (B, k)
+        if self.lift_net is None:  # k == n_z: the observation is the state
+            return observed  # (B, n_z)
         y = (y_hist - self.y_mean) / self.y_scale  # (B, T+1, n_y)
         u = self.normalize_u(u_hist)  # (B, T, n_u)
         z = self.lift_net(torch.cat([y.flatten(1), u.flatten(1)], -1))  # (B, n_z - k)
-        k = self.config.observed_head
-        if not k:
-            return z
-        observed = (y_hist[:, -1, :k] - self.head_mean[:k]) / self.head_scale[:k]  # (B, k)
-        return torch.cat([observed, z], -1)  # (B, n_z)
+        return torch.cat([observed, z], -1) if k else z  # (B, n_z)
 
     def step(self, z: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """z' from z (B, n_z) and a physical control u (B, n_u)."""
