@@ -305,12 +305,9 @@ def control_box(data: TrajectorySet) -> tuple[np.ndarray, np.ndarray]:
 def holds_model(state: dict, model: LiftedModel) -> bool:
     """Whether a checkpoint holds a model of this kind and config (fields added to the config
     after the checkpoint was written count with their defaults)."""
-    from ekm_lite.models import MODELS
-
     if state["kind"] != model.kind:
-        return False
-    _, config_cls = MODELS[state["kind"]]
-    return config_cls(**state["model_config"]).to_dict() == model.config.to_dict()
+        return False  # then the config is of the model's own class (a kind outside MODELS too)
+    return type(model.config)(**state["model_config"]).to_dict() == model.config.to_dict()
 
 
 def build_from_checkpoint(state: dict) -> LiftedModel:

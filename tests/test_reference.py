@@ -42,3 +42,14 @@ def test_a_trained_checkpoint_rebuilds_the_same_model(tmp_path, n_z):
     y, u = data.y[:3, 5:7], data.u[:3, 5:6]  # (3, 2, 1), (3, 1, 1)
     uf = data.u[:3, 6:11]  # (3, 5, 1)
     np.testing.assert_allclose(rebuilt.predict(y, u, uf), result.model.predict(y, u, uf))
+
+
+def test_a_run_of_a_kind_outside_the_library_resumes(tmp_path):
+    data = DoubleWell().dataset(n_steps=2_000, n_chains=2, cache=False, progress=False)
+    checkpoint = tmp_path / "reference.ckpt"
+    config = TrainConfig(steps=3, batch=8, rollout_start=2, rollout_end=3)
+    train(step_model(4), data, config, checkpoint=checkpoint, progress=False, stop_at=2)
+    assert torch.load(checkpoint, weights_only=False)["step"] == 2
+    result = train(step_model(4), data, config, checkpoint=checkpoint, progress=False)
+    assert [entry["step"] for entry in result.log][-1] == 3
+    assert torch.load(checkpoint, weights_only=False)["step"] == 3
