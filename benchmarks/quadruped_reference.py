@@ -48,7 +48,7 @@ import torch
 from _record import record_row
 from ab_quadruped import STORE, measure
 
-from ekm_lite.cli import SYSTEMS, learning_curve_probe
+from ekm_lite.cli import DATA_CHAINS, SYSTEMS, learning_curve_probe
 from ekm_lite.data import cache_dir
 from ekm_lite.models.base import LiftedModel, ModelConfig
 from ekm_lite.nets.mlp import ResidualMLP
@@ -123,7 +123,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     system = SYSTEMS["quadruped"]
-    data = system.data(args.data_steps, 2, 50)  # the CLI's data (cached after the first use)
+    data = system.data(args.data_steps, 2, DATA_CHAINS)  # the CLI's data (cached once made)
     n_y, n_u = data.y.shape[-1], data.u.shape[-1]
     torch.manual_seed(args.seed)
     model = MLPStepModel(StepConfig(
