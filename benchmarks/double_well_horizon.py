@@ -27,8 +27,7 @@ from ekm_lite.baselines import (
     TimeDelay,
 )
 from ekm_lite.evaluate import heldout_windows, horizon_table
-from ekm_lite.metrics import format_table
-from ekm_lite.pretrained import LABELS, load_pretrained, shipped, training_table
+from ekm_lite.pretrained import _LABELS, _shipped, _training_table, load_pretrained
 from ekm_lite.tables import markdown_table
 
 
@@ -67,20 +66,20 @@ def main() -> None:
         predictors[name] = model
     for name in fit_times:  # relifted: the same fit as a nonlinear predictor, not Koopman
         predictors[name + ", relifted (NARX, not Koopman)"] = predictors[name].with_relift()
-    kinds = shipped("double_well")
+    kinds = _shipped("double_well")
     for kind in kinds:
-        predictors[LABELS[kind]] = load_pretrained("double_well", kind)
+        predictors[_LABELS[kind]] = load_pretrained("double_well", kind)
 
     start = time.perf_counter()
     table = horizon_table(predictors, windows)
     elapsed = time.perf_counter() - start
     print(f"# double-well valid prediction horizon, {len(windows)} held-out windows of "
           f"{windows.head.shape[1]} steps (seed 1)\n")
-    print(format_table(table))
+    print(table)
     print("\n" + markdown_table(["fitted predictor", "fit time (s)"],
                                  [[name, f"{s:.1f}"] for name, s in fit_times.items()]))
     if kinds:
-        print("\n" + training_table("double_well"))
+        print("\n" + _training_table("double_well"))
         print("| the paper's Extended Koopman model | to convergence | 10 -> 25 | 2 h | "
               "one RTX 2080 Ti GPU |")
     print(f"\nprediction of all rows: {elapsed:.0f} s; {platform.processor() or platform.machine()}"

@@ -8,19 +8,39 @@
 For each controller and task: success (at rest at the target on the last 10 steps), the
 closed-loop cost and its ratio to the NMPC reference, the arrival step, and the solve time per
 step (median, 95th percentile, max) against the 100 ms period. Every controller limits itself
-to one BLAS / torch thread while it solves (``ekm_lite.mpc.limit_threads``).
+to one BLAS / torch thread while it solves.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import platform
+import shlex
+import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
-from _record import store
 
-from ekm_lite.mpc import KINDS, TASKS, make_controller, run_closed_loop
-from ekm_lite.tables import cell
+from ekm_lite.mpc import TASKS, make_controller, run_closed_loop
+from ekm_lite.tables import _cell
+
+#: The controllers of the table, each with its default solver and shipped model.
+KINDS = ("nmpc", "koopman", "convex", "extended")
+
+
+def store(path: Path, record: dict) -> None:
+    """Write ``record`` as JSON with the running command and the hardware added, atomically
+    (a temporary file beside ``path``, then renamed over it)."""
+    full = {**record, "command": "python " + " ".join(map(shlex.quote, sys.argv)),
+            "hardware": f"{platform.machine()}, {os.cpu_count()} cores"}
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.NamedTemporaryFile("w", dir=path.parent, suffix=".tmp", delete=False) as f:
+        json.dump(full, f, indent=1)
+    os.replace(f.name, path)
 
 
 def main() -> None:
@@ -65,7 +85,7 @@ def main() -> None:
                    "forces": result.forces.round(6).tolist()}
             rows.append(row)
             label = f"{kind} (N {row['horizon']}{', v diff' if velocity == 'difference' else ''})"
-            print(f"| {cell(label)} | {cell(task.name)} | "
+            print(f"| {_cell(label)} | {_cell(task.name)} | "
                   f"{'yes' if result.success else 'no'} | {result.cost:.2f} | {ratio:.3f} | "
                   f"{result.arrival if result.arrival is not None else '-'} | "
                   f"{row['ms_median']:.1f} / {row['ms_p95']:.1f} / {row['ms_max']:.0f} | "

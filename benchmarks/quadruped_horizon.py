@@ -1,8 +1,10 @@
-"""Valid horizons of the COM-height predictions on held-out quadruped windows.
+"""Valid horizons of the COM-height predictions on held-out quadruped windows, and the ceiling.
 
     python benchmarks/quadruped_horizon.py
     python benchmarks/quadruped_horizon.py --oracle   # with the ceiling rows (~6 more minutes)
     python benchmarks/quadruped_horizon.py --oracle --json book/data/quadruped_horizon.json
+    python benchmarks/quadruped_horizon.py --sweep 2 2.5 3 4 5 10 --windows 100 --workers 2 \
+        --json book/data/quadruped_ceiling.json          # chapter 6.6: the ceiling by joint speed
 
 Prints a markdown table (median / mean / quartiles at 1, 2 and 5 cm, over 400 non-overlapping
 held-out windows of 120 steps from data seed 1; training data is seed 0): hold the last height,
@@ -11,52 +13,73 @@ of each shipped model. Needs the 500,000-step training data (``ekm-lite data qua
 
 With ``--oracle`` the table starts with the ceiling (``OracleQuadruped``: the true simulator
 from each window's saved state, joint angles off by 1e-4 and 1e-2 rad), and every row is scored
-on ``Quadruped(deterministic_pairs=True).ceiling_windows``: windows laid out as the cards' ones
-but simulated with sorted contact pairs, so not the cards' windows. Simulating them and the
-oracle takes about 150,000 steps, about 6 minutes on one core. With ``--json`` the table, the
-rows' statistics, every row's horizon on every window, each window's last observed COM height
-and the command are stored (atomically) for chapter 6.
+on ``OracleQuadruped.ceiling_windows``: windows laid out as the cards' ones but simulated with
+sorted contact pairs, so not the cards' windows. Simulating them and the oracle takes about
+150,000 steps, about 6 minutes on one core. With ``--json`` the table, the rows' statistics,
+every row's horizon on every window, each window's last observed COM height and the command
+are stored (atomically) for chapter 6.
+
+With ``--sweep SPEED ...`` it measures the ceiling alone, for each hip and knee speed at
+|u| = 1 (``Quadruped(joint_speed=...)``): steps within 1, 2 and 5 cm of the run's COM height
+(median / q25) for each ``--deltas`` joint error, holding the last height at 2 cm, the COM
+5-95% band and the std of its one-step change over the windows' steps, and the flips (upright
+-> upside down) in those steps, one speed per ``--workers`` process. One speed at 20 windows of
+120 steps and two deltas simulates about 7,400 steps, 18 s on one core (about 400 steps/s);
+400 windows take about 6 minutes a speed. (This was ``benchmarks/quadruped_ceiling.py``, with
+the same options, until the research record moved out; the stored tables name that script.)
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import multiprocessing
+import os
 import platform
+import shlex
+import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+import numpy as np
 import torch
-from _record import store
 
 from ekm_lite.baselines import EDMDc, HoldLast, Identity, OracleQuadruped, TimeDelay
 from ekm_lite.cli import DATA_CHAINS, SYSTEMS
-from ekm_lite.evaluate import quadruped_windows, window_horizons
-from ekm_lite.metrics import format_table, horizon_stats
-from ekm_lite.pretrained import LABELS, load_pretrained, shipped, training_table
+from ekm_lite.data import _atomic_write
+from ekm_lite.evaluate import heldout_windows, horizons
+from ekm_lite.metrics import HorizonTable, _horizon_stats, valid_horizon
+from ekm_lite.pretrained import _LABELS, _shipped, _training_table, load_pretrained
 from ekm_lite.systems import Quadruped
 from ekm_lite.tables import markdown_table
 
-EPS = (0.01, 0.02, 0.05)  # the cards keep 1 and 2 cm; 5 cm shows the coarser picture
+EPS = (0.01, 0.02, 0.05)  # meters; the cards keep 1 and 2 cm, 5 cm shows the coarser picture
 DELTAS = (1e-4, 1e-2)  # the oracle's joint-angle errors (rad)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--windows", type=int, default=400)
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--oracle", action="store_true", help="add the ceiling rows")
-    parser.add_argument("--json", type=Path, help="also store the table and the command here")
-    args = parser.parse_args()
+def _store(path: Path, record: dict, workers: int | None = None) -> None:
+    """Write ``record`` as JSON (atomically) with the running command and the hardware added."""
+    hardware = f"{platform.machine()}, {os.cpu_count()} cores"
+    if workers is not None:
+        hardware += f", {workers} worker processes"
+    full = {**record, "command": "python " + " ".join(map(shlex.quote, sys.argv)),
+            "hardware": hardware}
+    _atomic_write(Path(path), lambda tmp: tmp.write_text(json.dumps(full, indent=1)))
 
-    torch.set_num_threads(2)
+
+# ---------------------------------------------------------------------- the horizon table
+def horizon_table(args: argparse.Namespace) -> None:
+    """Every predictor of chapter 6.8 on the held-out windows (the ceiling with ``--oracle``)."""
     predictors = {}
+    n_windows = args.windows or 400
     if args.oracle:
-        windows = Quadruped(deterministic_pairs=True).ceiling_windows(args.windows, 120)
-        for delta in DELTAS:
+        windows = OracleQuadruped.ceiling_windows(n_windows=n_windows)
+        for delta in args.deltas:
             predictors[f"oracle: true simulator, joint angles off by {delta:g} rad"] = (
                 OracleQuadruped(windows, delta))
     else:
-        windows = quadruped_windows(n_windows=args.windows)
+        windows = heldout_windows("quadruped", n_windows=n_windows)
     data = SYSTEMS["quadruped"].data(500_000, args.workers, DATA_CHAINS)  # the EDMD fits' data
     predictors["hold the last COM height"] = HoldLast(0, "com_height")
     fit_times = {}
@@ -65,33 +88,116 @@ def main() -> None:
         start = time.perf_counter()
         predictors[name] = EDMDc(Identity(), TimeDelay(T)).fit(data)
         fit_times[name] = time.perf_counter() - start
-    kinds = shipped("quadruped")
+    kinds = _shipped("quadruped")
     for kind in kinds:
-        predictors[LABELS[kind]] = load_pretrained("quadruped", kind)
+        predictors[_LABELS[kind]] = load_pretrained("quadruped", kind)
 
     start = time.perf_counter()
-    per_window = window_horizons(predictors, windows, EPS)  # name -> eps -> (n_windows,)
-    table = {name: {e: horizon_stats(h) for e, h in row.items()}
+    per_window = {name: dict(zip(EPS, horizons(p, windows, EPS), strict=True))
+                  for name, p in predictors.items()}  # name -> eps -> (n_windows,)
+    table = {name: {e: _horizon_stats(h) for e, h in row.items()}
              for name, row in per_window.items()}
     elapsed = time.perf_counter() - start
     kind = "ceiling windows, sorted contact pairs" if args.oracle else "seed 1"
     print(f"# quadruped COM-height valid horizon (eps in meters), {len(windows)} held-out "
           f"windows of {windows.head.shape[1]} steps ({kind})\n")
-    text = format_table(table)
+    text = str(HorizonTable(table))
     print(text)
     print("\n" + markdown_table(["fitted predictor", "fit time (s)"],
-                                 [[name, f"{s:.1f}"] for name, s in fit_times.items()]))
+                                [[name, f"{s:.1f}"] for name, s in fit_times.items()]))
     if kinds:
-        print("\n" + training_table("quadruped"))
+        print("\n" + _training_table("quadruped"))
     if args.json:
         rows = {name: {f"{e:g}": stats for e, stats in row.items()} for name, row in table.items()}
-        horizons = {name: {f"{e:g}": [int(v) for v in h] for e, h in row.items()}
-                    for name, row in per_window.items()}
+        every = {name: {f"{e:g}": [int(v) for v in h] for e, h in row.items()}
+                 for name, row in per_window.items()}
         last_com = [round(float(v), 5) for v in windows.y_hist[:, -1, 0]]  # metres
-        store(args.json, {"windows": len(windows), "kind": kind, "table": text, "rows": rows,
-                          "horizons": horizons, "last_com": last_com}, workers=args.workers)
+        _store(args.json, {"windows": len(windows), "kind": kind, "table": text, "rows": rows,
+                           "horizons": every, "last_com": last_com}, workers=args.workers)
     print(f"\nprediction of all rows: {elapsed:.0f} s; {platform.processor() or platform.machine()}"
           f", torch {torch.__version__}, {torch.get_num_threads()} threads")
+
+
+# ---------------------------------------------------------------------- the ceiling sweep
+def ceiling(speed: float, n_windows: int, horizon: int, deltas: list[float], seed: int) -> list:
+    """The rows of one joint speed: one per delta (runs in a worker process)."""
+    start = time.perf_counter()
+    windows = OracleQuadruped.ceiling_windows(
+        Quadruped(joint_speed=speed, deterministic_pairs=True), n_windows, horizon, seed=seed)
+    truth = windows.head[..., :1]  # (B, n, 1)
+    com = np.concatenate([windows.y_hist[..., 0], windows.head[..., 0]], axis=1)  # (B, T+1+n)
+    hold = valid_horizon(windows.predict(HoldLast(0, "com_height")), truth, 0.02)
+    tipped = windows.tipped  # (B, T+1+n)
+    common = {
+        "joint_speed": speed, "windows": len(windows), "horizon": horizon,
+        "hold_last_2cm": _horizon_stats(hold),
+        "com_5_95": np.percentile(com, [5, 95]).tolist(),
+        "com_step_std": float(np.diff(com, axis=1).std()),
+        "flips": int(np.sum(~tipped[:, :-1] & tipped[:, 1:])), "steps": tipped[:, 1:].size,
+    }
+    rows = []
+    for delta in deltas:
+        prediction = windows.predict(OracleQuadruped(windows, delta))  # (B, n, 1)
+        rows.append({**common, "delta": delta, "ceiling": {
+            e: _horizon_stats(valid_horizon(prediction, truth, e)) for e in EPS}})
+    for row in rows:
+        row["seconds"] = time.perf_counter() - start  # of the whole speed
+    return rows
+
+
+def sweep_table(rows: list[dict]) -> str:
+    header = ["joint speed (rad/s)", "delta (rad)",
+              *(f"{100 * e:g} cm: median / q25" for e in EPS), "hold-last, 2 cm: median / q25",
+              "COM 5-95% (m)", "one-step COM change std (cm)", "flips / steps", "seconds"]
+    body = []
+    for r in rows:
+        lo, hi = r["com_5_95"]
+        body.append([f"{r['joint_speed']:g}", f"{r['delta']:g}",
+                     *(f"{r['ceiling'][e]['median']:.0f} / {r['ceiling'][e]['q25']:.0f}"
+                       for e in EPS),
+                     f"{r['hold_last_2cm']['median']:.0f} / {r['hold_last_2cm']['q25']:.0f}",
+                     f"{lo:.2f}-{hi:.2f}", f"{100 * r['com_step_std']:.1f}",
+                     f"{r['flips']} / {r['steps']:,}", f"{r['seconds']:.0f}"])
+    return markdown_table(header, body)
+
+
+def ceiling_sweep(args: argparse.Namespace) -> None:
+    """The ceiling at each joint speed of ``--sweep`` (chapter 6.6)."""
+    n_windows = args.windows or 20
+    jobs = [(s, n_windows, args.horizon, args.deltas, args.seed) for s in args.sweep]
+    if args.workers > 1:
+        context = multiprocessing.get_context("spawn")  # fresh interpreters, one client each
+        with ProcessPoolExecutor(args.workers, mp_context=context) as pool:
+            rows = [r for job in [pool.submit(ceiling, *j) for j in jobs] for r in job.result()]
+    else:
+        rows = [r for j in jobs for r in ceiling(*j)]
+    text = sweep_table(rows)
+    print(f"# quadruped ceiling: true simulator from the saved state, joints off by delta; "
+          f"{n_windows} windows of {args.horizon} steps (seed {args.seed})\n\n{text}")
+    if args.json:
+        _store(args.json, {"rows": rows, "table": text}, workers=args.workers)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--windows", type=int,
+                        help="held-out windows (default 400; for --sweep 20 a speed)")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--oracle", action="store_true", help="add the ceiling rows")
+    parser.add_argument("--sweep", type=float, nargs="+", metavar="SPEED",
+                        help="only the ceiling, at these joint speeds (rad/s at |u| = 1)")
+    parser.add_argument("--deltas", type=float, nargs="+", default=list(DELTAS),
+                        help="the oracle's joint-angle errors (rad)")
+    parser.add_argument("--horizon", type=int, default=120, help="--sweep: predicted steps")
+    parser.add_argument("--seed", type=int, default=1, help="--sweep: held-out data seed (not 0)")
+    parser.add_argument("--json", type=Path, help="also store the table and the command here")
+    args = parser.parse_args()
+
+    torch.set_num_threads(2)
+    if args.sweep:
+        ceiling_sweep(args)
+    else:
+        horizon_table(args)
 
 
 if __name__ == "__main__":

@@ -1,23 +1,54 @@
 """ekm_lite: a small PyTorch library that rebuilds *Extended Koopman Models* (Spanbauer & Hunter).
 
-Public surface::
+The public surface is what the package ``__all__`` lists name (``book/api.md`` documents each):
 
-    systems:    simulators (systems.DoubleWell).
-    baselines:  Carleman linearization, EDMD / EDMDc and their dictionaries, the oracle ceiling.
-    nets:       ResidualMLP, ICNN, ControlMap.
-    models:     KoopmanModel, ConvexKoopmanModel, ExtendedKoopmanModel (make_model).
-    train:      multi-step training with the curriculum, checkpoints and resume.
-    load_pretrained: the shipped models, each with a JSON card.
-    data, metrics, evaluate: windows and cache, the valid horizon, held-out evaluation.
+    systems:    DoubleWell, Quadruped; their trajectories as a TrajectorySet.
+    models:     make_model and the three model classes with their configs (ekm_lite.models).
+    nets:       ResidualMLP, ICNN, ControlMap, CubicBoundedMap (ekm_lite.nets).
+    training:   TrainConfig, train, multistep_loss, WindowSampler, load_checkpoint.
+    shipped:    load_pretrained (each model carries its card: ``model.card``).
+    evaluation: heldout_windows, horizons, horizon_table, valid_horizon, diagnose.
+    baselines:  Carleman, EDMDc and its dictionaries, the oracles, hold-last (ekm_lite.baselines).
+    control:    make_controller, run_closed_loop, TASKS (ekm_lite.mpc).
+    envs:       DoubleWellEnv, QuadrupedEnv for gymnasium (ekm_lite.envs, imported on its own).
+    figures:    plot_prediction, plot_horizon_histogram, plot_error_by_step,
+                animate_double_well, animation_html, prediction_explorer, markdown_table.
+
+Everything else is private (a leading underscore, or a module not listed here).
 """
 
-from ekm_lite import baselines, data, evaluate, metrics, models, nets, systems, train
+from ekm_lite.checkpoint import load_checkpoint
+from ekm_lite.data import TrajectorySet
+from ekm_lite.diagnose import diagnose
+from ekm_lite.evaluate import heldout_windows, horizon_table, horizons
+from ekm_lite.loss import WindowSampler, multistep_loss
+from ekm_lite.metrics import valid_horizon
 from ekm_lite.models import make_model
 from ekm_lite.pretrained import load_pretrained
-from ekm_lite.systems import DoubleWell
+from ekm_lite.systems import DoubleWell, Quadruped
+from ekm_lite.tables import markdown_table
+from ekm_lite.train import TrainConfig, train
+
+#: Figures need matplotlib (and the explorer ipywidgets): imported on first use, so that the
+#: core needs neither (``pip install 'ekm_lite[plot]'``).
+_FIGURES = {"animate_double_well": "plotting", "animation_html": "plotting",
+            "plot_error_by_step": "plotting", "plot_horizon_histogram": "plotting",
+            "plot_prediction": "plotting", "prediction_explorer": "widgets"}
+
+
+def __getattr__(name: str):
+    if name in _FIGURES:
+        import importlib
+
+        return getattr(importlib.import_module(f"ekm_lite.{_FIGURES[name]}"), name)
+    raise AttributeError(f"module 'ekm_lite' has no attribute {name!r}")
+
 
 #: The version of the package.
 __version__ = "0.1.0"
 
-__all__ = ["DoubleWell", "baselines", "data", "evaluate", "load_pretrained", "make_model",
-           "metrics", "models", "nets", "systems", "train", "__version__"]
+__all__ = ["DoubleWell", "Quadruped", "TrainConfig", "TrajectorySet", "WindowSampler",
+           "animate_double_well", "animation_html", "diagnose", "heldout_windows",
+           "horizon_table", "horizons", "load_checkpoint", "load_pretrained", "make_model",
+           "markdown_table", "multistep_loss", "plot_error_by_step", "plot_horizon_histogram",
+           "plot_prediction", "prediction_explorer", "train", "valid_horizon"]

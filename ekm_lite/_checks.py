@@ -113,3 +113,15 @@ def check_predict_inputs(
         check_bounds("u_hist", u_hist, *u_bounds, context=bounds_context)
         check_bounds("u_future", u_future, *u_bounds, context=bounds_context)
     return y_hist, u_hist, u_future
+
+
+def check_chains(n_steps: int, n_chains: int) -> int:
+    """The steps of each chain of a dataset of ``n_steps`` in ``n_chains`` equal chains.
+
+    Raises:
+        ValueError: not a positive multiple.
+    """
+    if n_steps <= 0 or n_chains <= 0 or n_steps % n_chains:
+        raise ValueError(f"n_steps ({n_steps}) must be a positive multiple of n_chains "
+                         f"({n_chains})")
+    return n_steps // n_chains

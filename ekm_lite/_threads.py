@@ -1,6 +1,6 @@
 """Torch's CPU thread count, set for a block of code and restored after it.
 
-Training (``TrainConfig.threads``) and every MPC solve (:func:`ekm_lite.mpc.limit_threads`,
+Training (``TrainConfig.threads``) and every MPC solve (``ekm_lite.mpc._controller.limit_threads``,
 which also limits BLAS) run under a thread count of their own; neither may leave it changed
 for the caller.
 """

@@ -77,8 +77,23 @@ class Windows:
         return Windows(self.y_hist[index], self.u_hist[index], self.u_future[index],
                        self.head[index])
 
+    def predict(self, predictor) -> np.ndarray:
+        """``predictor.predict`` on every window: (B, n, n_out).
 
-def window_starts(length: int, history: int, horizon: int, stride: int | None = None) -> np.ndarray:
+        The windows are cut for the longest history of any predictor scored on them; one with
+        a shorter history T sees the last T + 1 observations and T controls of each.
+
+        Raises:
+            ValueError: the predictor needs a longer history than the windows hold.
+        """
+        T, H = predictor.history, self.u_hist.shape[1]
+        if T > H:
+            raise ValueError(f"predictor needs history {T}, the windows hold only {H}")
+        return predictor.predict(self.y_hist[:, H - T:], self.u_hist[:, H - T:], self.u_future)
+
+
+def _window_starts(length: int, history: int, horizon: int, stride: int | None = None
+                   ) -> np.ndarray:
     """Start indices of windows in a trajectory of ``length`` steps (``length + 1`` samples).
 
     With ``stride=None`` the windows do not overlap at all: stride = history + horizon + 1, so no
@@ -93,7 +108,7 @@ def window_starts(length: int, history: int, horizon: int, stride: int | None = 
     return np.arange(0, length - span + 1, stride)
 
 
-def window_index(starts, history: int, horizon: int = 0):
+def _window_index(starts, history: int, horizon: int = 0):
     """The time indices of the windows that start at ``starts`` (W,): ``(obs, ctl)``.
 
     The one place a window is sliced, under the module's convention: ``obs`` (W, T+n+1) indexes
@@ -109,7 +124,7 @@ def window_index(starts, history: int, horizon: int = 0):
         horizon: n.
 
     Example:
-        >>> obs, ctl = window_index(np.array([0, 10]), history=2, horizon=3)
+        >>> obs, ctl = _window_index(np.array([0, 10]), history=2, horizon=3)
         >>> obs[1].tolist(), ctl[1].tolist()
         ([10, 11, 12, 13, 14, 15], [10, 11, 12, 13, 14])
     """
@@ -124,17 +139,17 @@ def window_index(starts, history: int, horizon: int = 0):
     return obs, obs[:, :span]
 
 
-def make_windows(
+def _make_windows(
     data: TrajectorySet, history: int, horizon: int, stride: int | None = None
 ) -> Windows:
     """Cut every trajectory of ``data`` into windows (non-overlapping when ``stride`` is None)."""
-    starts = window_starts(data.u.shape[1], history, horizon, stride)
+    starts = _window_starts(data.u.shape[1], history, horizon, stride)
     if starts.size == 0:
         raise ValueError(
             f"trajectories of {data.u.shape[1]} steps are too short for history {history} "
             f"+ horizon {horizon}"
         )
-    obs, ctl = window_index(starts, history, horizon)  # (W, T+n+1), (W, T+n)
+    obs, ctl = _window_index(starts, history, horizon)  # (W, T+n+1), (W, T+n)
 
     def gather(a: np.ndarray, idx: np.ndarray) -> np.ndarray:  # (C, L, d) -> (C*W, len, d)
         return a[:, idx].reshape(-1, idx.shape[1], a.shape[-1])
@@ -149,18 +164,18 @@ def make_windows(
 
 
 # ---------------------------------------------------------------------- the on-disk cache
-def cache_dir() -> Path:
+def _cache_dir() -> Path:
     """Where generated data is cached: ``$EKM_LITE_CACHE`` or ``~/.cache/ekm_lite``."""
     return Path(os.environ.get("EKM_LITE_CACHE", Path.home() / ".cache" / "ekm_lite"))
 
 
-def cache_key(params: dict) -> str:
+def _cache_key(params: dict) -> str:
     """A short stable hash of JSON-serializable parameters."""
     text = json.dumps(params, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def atomic_write(path: Path, write: Callable[[Path], None]) -> None:
+def _atomic_write(path: Path, write: Callable[[Path], None]) -> None:
     """Call ``write(tmp)`` on a temporary file beside ``path``, then rename it into place.
 
     A crash or interruption never leaves a half-written ``path`` behind.
@@ -180,8 +195,8 @@ def atomic_write(path: Path, write: Callable[[Path], None]) -> None:
             os.remove(tmp)
 
 
-def save_trajectories(path: Path, data: TrajectorySet) -> None:
-    """Store ``data`` as a compressed ``.npz`` file, atomically."""
+def _save_trajectories(path: Path, data: TrajectorySet) -> None:
+    """Store ``data`` as a compressed ``.npz`` file, atomically (:func:`_cached` reads it)."""
 
     def write(tmp: Path) -> None:
         with open(tmp, "wb") as f:
@@ -190,13 +205,7 @@ def save_trajectories(path: Path, data: TrajectorySet) -> None:
                 head_names=np.array(data.head_names), params=np.array(json.dumps(data.params)),
             )
 
-    atomic_write(path, write)
-
-
-def load_trajectories(path: Path) -> TrajectorySet:
-    """Read a file written by :func:`save_trajectories`."""
-    with np.load(path) as f:
-        return _trajectories(f)
+    _atomic_write(path, write)
 
 
 def _trajectories(f) -> TrajectorySet:
@@ -208,10 +217,10 @@ def _trajectories(f) -> TrajectorySet:
 
 
 # what reading a truncated or corrupt .npz file raises
-UNREADABLE = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile)
+_UNREADABLE = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile)
 
 
-def readable_npz(path: Path, keys: Iterable[str]) -> dict[str, np.ndarray] | None:
+def _readable_npz(path: Path, keys: Iterable[str]) -> dict[str, np.ndarray] | None:
     """The arrays ``keys`` of an .npz cache file, fully read; None if it is missing.
 
     A file that exists but cannot be read (truncated, corrupt, missing a key) is reported with
@@ -223,24 +232,89 @@ def readable_npz(path: Path, keys: Iterable[str]) -> dict[str, np.ndarray] | Non
     try:
         with np.load(path) as f:
             return {k: f[k] for k in keys}  # reading each member checks its CRC
-    except UNREADABLE as error:
+    except _UNREADABLE as error:
         warnings.warn(f"cache file {path} cannot be read ({type(error).__name__}: {error}); "
                       "it is removed and generated again", RuntimeWarning, stacklevel=2)
         path.unlink(missing_ok=True)
         return None
 
 
-def cached(params: dict, make: Callable[[], TrajectorySet]) -> TrajectorySet:
+def _cached(params: dict, make: Callable[[], TrajectorySet]) -> TrajectorySet:
     """Return the cached trajectories for ``params``, generating and storing them if missing.
 
     An unreadable cache file is reported (a warning with its path) and generated again.
     """
-    path = cache_dir() / f"{params.get('system', 'data')}-{cache_key(params)}.npz"
-    stored = readable_npz(path, ("y", "u", "head", "head_names", "params"))
+    path = _cache_dir() / f"{params.get('system', 'data')}-{_cache_key(params)}.npz"
+    stored = _readable_npz(path, ("y", "u", "head", "head_names", "params"))
     if stored is not None:  # read once: the arrays it checked are the data
         data = _trajectories(stored)
         if data.params == json.loads(json.dumps(params, default=str)):
             return data  # a file for other parameters (a hash collision) is regenerated
     data = make()
-    save_trajectories(path, data)
+    _save_trajectories(path, data)
     return data
+
+
+# ---------------------------------------------------------------------- the held-out layout
+_EVAL_SEED = 1  # the training data use seed 0; held-out data never do
+_WINDOWS_PER_CHAIN = 20
+
+
+@dataclass(frozen=True)
+class _HeldOut:
+    """How held-out windows are laid out, for every system and every caller.
+
+    ``n_windows`` windows, ``_WINDOWS_PER_CHAIN`` to a simulated run (a *chain*) of data seed
+    ``seed``, back to back: window i of chain k starts at step ``i * span`` of that chain, holds
+    the ``span = max_history + horizon + 1`` observations y_s..y_{s+T+n}, and no observation
+    belongs to two windows. Only the last chain may hold fewer windows (the first
+    ``n_windows`` of a whole number of chains).
+
+    Raises:
+        ValueError: n_windows < 1, horizon < 1, max_history < 0, or seed 0 (the training
+            data's).
+    """
+
+    n_windows: int
+    horizon: int
+    max_history: int
+    seed: int = _EVAL_SEED
+
+    def __post_init__(self):
+        if self.n_windows < 1 or self.horizon < 1 or self.max_history < 0:
+            raise ValueError(f"need n_windows >= 1, horizon >= 1 and max_history >= 0, got "
+                             f"{self.n_windows}, {self.horizon}, {self.max_history}")
+        if self.seed == 0:
+            raise ValueError("seed 0 generates the training data; held-out windows need "
+                             "another seed")
+
+    @property
+    def span(self) -> int:
+        """Observations a window holds; also the step from one window's start to the next."""
+        return self.max_history + self.horizon + 1
+
+    @property
+    def n_chains(self) -> int:
+        return -(-self.n_windows // _WINDOWS_PER_CHAIN)
+
+    @property
+    def chain_length(self) -> int:
+        """Control steps of each chain: room for ``_WINDOWS_PER_CHAIN`` windows."""
+        return _WINDOWS_PER_CHAIN * self.span
+
+
+#: Each system's held-out windows as its cards score them.
+_HELD_OUT = {"double_well": _HeldOut(n_windows=1000, horizon=200, max_history=8),
+             "quadruped": _HeldOut(n_windows=400, horizon=120, max_history=8)}
+
+
+def _heldout_layout(system: str, n_windows: int | None = None, horizon: int | None = None,
+                    max_history: int | None = None, seed: int = _EVAL_SEED) -> _HeldOut:
+    """The layout of ``system`` (a key of ``_HELD_OUT``) with the given fields changed."""
+    if system not in _HELD_OUT:
+        raise ValueError(f"no held-out layout for {system!r}: known {sorted(_HELD_OUT)}")
+    base = _HELD_OUT[system]
+    return _HeldOut(base.n_windows if n_windows is None else n_windows,
+                    base.horizon if horizon is None else horizon,
+                    base.max_history if max_history is None else max_history, seed)
+

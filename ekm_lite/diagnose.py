@@ -22,11 +22,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ekm_lite.data import Windows
-from ekm_lite.evaluate import predict_windows
-from ekm_lite.metrics import horizon_stats, valid_horizon
+from ekm_lite.metrics import _horizon_stats, valid_horizon
 
 # the true system from head values at time T: (B, n_head), u_future (B, n, n_u) -> (B, n, n_out)
-Simulator = Callable[[np.ndarray, np.ndarray], np.ndarray]
+_Simulator = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 @dataclass(frozen=True)
@@ -50,8 +49,21 @@ class Diagnosis:
     horizon: dict[float, dict[str, float]]
     simulator_horizon: dict[float, dict[str, float]]
 
+    def row(self, eps: float = 0.1, steps: Iterable[int] = (10, 30, 60)) -> dict[str, float]:
+        """One flat row for a table: lift errors, horizons, the median error at some steps."""
+        row: dict[str, float] = {}
+        for quantity, e in self.lift_error.items():
+            row[f"lift {quantity} median"] = e["median"]
+            row[f"lift {quantity} p90"] = e["p90"]
+        row["horizon"] = self.horizon[eps]["median"]
+        row["simulator from lift"] = (self.simulator_horizon[eps]["median"]
+                                      if self.simulator_horizon else float("nan"))
+        for k in steps:
+            row[f"error at {k}"] = float(self.error_median[k - 1])
+        return row
 
-def lifted_head(predictor, y_hist: np.ndarray, u_hist: np.ndarray
+
+def _lifted_head(predictor, y_hist: np.ndarray, u_hist: np.ndarray
                 ) -> tuple[tuple[str, ...], np.ndarray] | None:
     """The head quantities a predictor reads off its history at time T: (names, (B, n_head)).
 
@@ -73,9 +85,9 @@ def lifted_head(predictor, y_hist: np.ndarray, u_hist: np.ndarray
     return None
 
 
-def diagnose(predictor, windows: Windows, true_head0: np.ndarray,
-             head_names: Iterable[str], simulate: Simulator | None = None,
-             eps: Iterable[float] = (0.1, 0.2)) -> Diagnosis:
+def _diagnose(predictor, windows: Windows, true_head0: np.ndarray,
+              head_names: Iterable[str], simulate: _Simulator | None = None,
+              eps: Iterable[float] = (0.1, 0.2)) -> Diagnosis:
     """Error by step, the lift's step-0 error and the simulator's horizon from the lift.
 
     Args:
@@ -87,23 +99,16 @@ def diagnose(predictor, windows: Windows, true_head0: np.ndarray,
             the outputs at the n later steps; None skips the simulator's horizon.
         eps: the horizon tolerances.
 
-    Example:
-        >>> from ekm_lite.baselines import OracleDoubleWell
-        >>> from ekm_lite.evaluate import heldout_windows
-        >>> w = heldout_windows(20, horizon=30)
-        >>> d = diagnose_double_well(OracleDoubleWell(0.01), w, eps=(0.1,))
-        >>> round(d.lift_error["v"]["median"], 6)
-        0.01
     """
     eps = tuple(eps)
-    prediction = predict_windows(predictor, windows)  # (B, n, n_out)
+    prediction = windows.predict(predictor)  # (B, n, n_out)
     truth = windows.head[..., : prediction.shape[-1]]
     error = np.abs(prediction - truth).max(-1)  # (B, n)
     error = np.where(np.isfinite(error), error, np.inf)
     q25, median, q75 = np.percentile(error, [25, 50, 75], axis=0)
     names = tuple(head_names)
     lift_error, simulator_horizon = {}, {}
-    read = lifted_head(predictor, windows.y_hist, windows.u_hist)
+    read = _lifted_head(predictor, windows.y_hist, windows.u_hist)
     if read is not None:
         lifted_names, lifted = read
         start = np.array(true_head0, np.float64)
@@ -115,36 +120,37 @@ def diagnose(predictor, windows: Windows, true_head0: np.ndarray,
                 start[:, names.index(name)] = lifted[:, j]
         if simulate is not None and all(n in lifted_names for n in names):
             rerun = simulate(start, windows.u_future)
-            simulator_horizon = {e: horizon_stats(valid_horizon(rerun, truth, e)) for e in eps}
+            simulator_horizon = {e: _horizon_stats(valid_horizon(rerun, truth, e)) for e in eps}
     return Diagnosis(q25, median, q75, lift_error,
-                     {e: horizon_stats(valid_horizon(prediction, truth, e)) for e in eps},
+                     {e: _horizon_stats(valid_horizon(prediction, truth, e)) for e in eps},
                      simulator_horizon)
 
 
-def diagnose_double_well(predictor, windows: Windows, eps: Iterable[float] = (0.1, 0.2),
-                         system=None) -> Diagnosis:
-    """:func:`diagnose` on the double well: the true (x, v) recovered exactly, its simulator."""
+def diagnose(predictor, windows: Windows, eps: Iterable[float] = (0.1, 0.2),
+             system=None) -> Diagnosis:
+    """What limits a double-well predictor: its lift or its dynamics (see the module doc).
+
+    Args:
+        predictor: anything with ``predict`` and ``history`` (the project's convention).
+        windows: held-out double-well windows (:func:`ekm_lite.heldout_windows`).
+        eps: the horizon tolerances.
+        system: the :class:`~ekm_lite.DoubleWell` the windows came from (default: the paper's).
+
+    Returns:
+        The three measurements: the true (x, v) at time T is recovered exactly from each
+        window's history, and the true simulator is run from the (x, v) the lift reads off.
+
+    Example:
+        >>> from ekm_lite.baselines import OracleDoubleWell
+        >>> from ekm_lite.evaluate import heldout_windows
+        >>> w = heldout_windows(n_windows=20, horizon=30)
+        >>> d = diagnose(OracleDoubleWell(0.01), w, eps=(0.1,))
+        >>> round(d.lift_error["v"]["median"], 6)
+        0.01
+    """
     from ekm_lite.systems.double_well import DoubleWell
 
     system = DoubleWell() if system is None else system
     true_state = system.recover_state(windows.y_hist, windows.u_hist)  # (B, 2): x_T, v_T
     simulate = lambda state, u: system.simulate(state, u)[:, 1:, :1]  # noqa: E731
-    return diagnose(predictor, windows, true_state, ("x", "v"), simulate, eps)
-
-
-def diagnosis_rows(diagnoses: dict[str, Diagnosis], eps: float = 0.1,
-                   steps: Iterable[int] = (10, 30, 60)) -> list[dict[str, float | str]]:
-    """One flat row a predictor, for a table: lift errors, horizons, errors at some steps."""
-    rows = []
-    for name, d in diagnoses.items():
-        row: dict[str, float | str] = {"predictor": name}
-        for quantity, e in d.lift_error.items():
-            row[f"lift {quantity} median"] = e["median"]
-            row[f"lift {quantity} p90"] = e["p90"]
-        row["horizon"] = d.horizon[eps]["median"]
-        row["simulator from lift"] = (d.simulator_horizon[eps]["median"]
-                                      if d.simulator_horizon else float("nan"))
-        for k in steps:
-            row[f"error at {k}"] = float(d.error_median[k - 1])
-        rows.append(row)
-    return rows
+    return _diagnose(predictor, windows, true_state, ("x", "v"), simulate, eps)

@@ -11,82 +11,86 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from ekm_lite.data import Windows, make_windows
-from ekm_lite.metrics import horizon_stats, valid_horizon
+from ekm_lite.data import _EVAL_SEED, _WINDOWS_PER_CHAIN, Windows, _heldout_layout, _make_windows
+from ekm_lite.metrics import HorizonTable, _horizon_stats, valid_horizon
 from ekm_lite.systems.double_well import DoubleWell
+from ekm_lite.systems.quadruped import Quadruped
 
-EVAL_SEED = 1  # the double-well training data uses seed 0; evaluation never does
-WINDOWS_PER_CHAIN = 20
+_SIMULATORS = {"double_well": DoubleWell, "quadruped": Quadruped}
 
 
-def heldout_windows(n_windows: int = 1000, horizon: int = 200, max_history: int = 8,
-                    seed: int = EVAL_SEED, system=None) -> Windows:
+def heldout_windows(system="double_well", n_windows: int | None = None,
+                    horizon: int | None = None, max_history: int | None = None,
+                    seed: int = _EVAL_SEED) -> Windows:
     """Non-overlapping held-out windows from trajectories of seed ``seed``.
 
-    Each chain of the held-out data holds ``WINDOWS_PER_CHAIN`` windows of
-    ``max_history + horizon`` steps; no observation is shared between two windows.
+    Each simulated run of the held-out data holds 20 windows of ``max_history + horizon + 1``
+    observations; no observation is shared between two windows. Left out, the sizes are those
+    the system's cards are scored on: for the double well 1,000 windows of 200 steps (the
+    paper's Figure 2 shows 120), for the quadruped 400 windows of 120 steps (Figure 3; 51,600
+    simulated steps, about two minutes on two cores, cached after the first call); history 8.
 
     Args:
+        system: ``"double_well"``, ``"quadruped"``, or a simulator with the
+            ``dataset(n_steps, n_chains, seed, progress)`` method (for example
+            ``Quadruped(joint_speed=2.5)`` or ``_RestStarts()``; sizes default to the
+            quadruped's for a ``Quadruped``, else to the double well's).
         n_windows: number of windows (a multiple of 20).
-        horizon: predicted steps per window (the paper's Figure 2 shows 120; we score 200).
+        horizon: predicted steps per window.
         max_history: the longest history any predictor evaluated on them may use.
         seed: data seed; never the training seed 0.
-        system: a simulator with the ``dataset(n_steps, n_chains, seed, progress)`` method
-            (default: the paper's ``DoubleWell``; for the quadruped see
-            :func:`quadruped_windows`).
+
+    Example:
+        >>> heldout_windows(n_windows=20, horizon=30).head.shape  # the double well: x and v
+        (20, 30, 2)
     """
-    if n_windows % WINDOWS_PER_CHAIN:
-        raise ValueError(f"n_windows must be a multiple of {WINDOWS_PER_CHAIN}, got {n_windows}")
-    if seed == 0:
-        raise ValueError("seed 0 generates the training data; held-out windows need another seed")
-    system = DoubleWell() if system is None else system
-    n_chains = n_windows // WINDOWS_PER_CHAIN
-    length = WINDOWS_PER_CHAIN * (max_history + horizon + 1)
-    data = system.dataset(n_steps=n_chains * length, n_chains=n_chains, seed=seed,
-                          progress=False)
-    return make_windows(data, history=max_history, horizon=horizon)
+    if isinstance(system, str):
+        if system not in _SIMULATORS:
+            raise ValueError(f"unknown system {system!r}: {sorted(_SIMULATORS)} or a simulator")
+        name, simulator = system, _SIMULATORS[system]()
+    elif hasattr(system, "dataset"):
+        name, simulator = ("quadruped" if isinstance(system, Quadruped) else "double_well",
+                           system)
+    else:
+        raise TypeError(f"system must be 'double_well', 'quadruped' or a simulator, got "
+                        f"{system!r} (the number of windows is the keyword n_windows)")
+    layout = _heldout_layout(name, n_windows, horizon, max_history, seed)
+    if layout.n_windows % _WINDOWS_PER_CHAIN:
+        raise ValueError(f"n_windows must be a multiple of {_WINDOWS_PER_CHAIN}, got "
+                         f"{layout.n_windows}")
+    data = simulator.dataset(n_steps=layout.n_chains * layout.chain_length,
+                             n_chains=layout.n_chains, seed=layout.seed, progress=False)
+    return _make_windows(data, history=layout.max_history, horizon=layout.horizon)
 
 
-def predict_windows(predictor, windows: Windows) -> np.ndarray:
-    """Run ``predictor.predict`` on windows cut for a longer history: (B, n, n_out)."""
-    T, H = predictor.history, windows.u_hist.shape[1]
-    if T > H:
-        raise ValueError(f"predictor needs history {T}, the windows hold only {H}")
-    return predictor.predict(windows.y_hist[:, H - T:], windows.u_hist[:, H - T:],
-                             windows.u_future)
+def horizons(predictor, windows: Windows, eps) -> np.ndarray:
+    """Per-window valid horizons of ``predictor`` at tolerance ``eps``: (B,) ints.
 
+    With a sequence of tolerances, (len(eps), B): row i at ``eps[i]``, all from one prediction
+    (a rollout of every window, the costly part).
 
-def horizons(predictor, windows: Windows, eps: float) -> np.ndarray:
-    """Per-window valid horizons of ``predictor`` at tolerance ``eps``: (B,) ints."""
-    prediction = predict_windows(predictor, windows)
-    return valid_horizon(prediction, windows.head[..., : prediction.shape[-1]], eps)
-
-
-def window_horizons(predictors: dict, windows: Windows, eps: Iterable[float] = (0.1, 0.2)
-                    ) -> dict[str, dict[float, np.ndarray]]:
-    """``horizons[name][eps]``: every predictor's valid horizon on every window, a (B,) int
-    array (one prediction each)."""
-    per_window = {}  # not "horizons": that is the one-predictor function above
-    for name, predictor in predictors.items():
-        prediction = predict_windows(predictor, windows)
-        truth = windows.head[..., : prediction.shape[-1]]
-        per_window[name] = {e: valid_horizon(prediction, truth, e) for e in eps}
-    return per_window
+    Example:
+        >>> from ekm_lite.baselines import OracleDoubleWell
+        >>> w = heldout_windows(n_windows=20, horizon=30)
+        >>> horizons(OracleDoubleWell(0.0), w, 0.1).shape, horizons(OracleDoubleWell(0.0), w,
+        ...                                                          [0.1, 0.2]).shape
+        ((20,), (2, 20))
+    """
+    prediction = windows.predict(predictor)
+    truth = windows.head[..., : prediction.shape[-1]]
+    if np.ndim(eps) == 0:
+        return valid_horizon(prediction, truth, eps)
+    return np.stack([valid_horizon(prediction, truth, e) for e in eps])
 
 
 def horizon_table(predictors: dict, windows: Windows, eps: Iterable[float] = (0.1, 0.2)
-                  ) -> dict[str, dict[float, dict[str, float]]]:
-    """``table[name][eps] = horizon_stats`` for every predictor (one prediction each)."""
-    return {name: {e: horizon_stats(h) for e, h in row.items()}
-            for name, row in window_horizons(predictors, windows, eps).items()}
+                  ) -> HorizonTable:
+    """``table[name][eps] = _horizon_stats`` for every predictor (one prediction each).
 
-
-def quadruped_windows(n_windows: int = 400, horizon: int = 120, max_history: int = 8,
-                      seed: int = EVAL_SEED) -> Windows:
-    """Held-out quadruped windows: 120 steps (the paper's Figure 3), 400 by default.
-
-    51,600 simulated steps (about two minutes on two cores, cached after the first call).
+    The table prints as markdown (``print(table)``; a notebook renders it); ``table | other``
+    joins two tables.
     """
-    from ekm_lite.systems.quadruped import Quadruped
-
-    return heldout_windows(n_windows, horizon, max_history, seed, Quadruped())
+    eps = tuple(eps)
+    return HorizonTable({name: {e: _horizon_stats(h) for e, h in
+                                zip(eps, horizons(p, windows, eps), strict=True)}
+                         for name, p in predictors.items()})

@@ -46,7 +46,7 @@ def valid_horizon(prediction, truth, eps: float) -> np.ndarray:
     return np.where(ok.all(axis=1), ok.shape[1], first_miss).astype(int)
 
 
-def horizon_stats(horizons) -> dict[str, float]:
+def _horizon_stats(horizons) -> dict[str, float]:
     """Median, mean, quartiles and count of per-window horizons.
 
     Returns:
@@ -60,24 +60,36 @@ def horizon_stats(horizons) -> dict[str, float]:
             "q75": float(q75), "n": int(h.size)}
 
 
-def format_table(rows: dict[str, dict[float, dict[str, float]]]) -> str:
-    """A markdown table of horizon statistics: ``rows[name][eps] = horizon_stats(...)``."""
-    from ekm_lite.tables import markdown_table
+class HorizonTable(dict):
+    """Horizon statistics of several predictors: ``table[name][eps] = _horizon_stats(...)``.
 
-    eps_values = sorted({e for by_eps in rows.values() for e in by_eps})
-    header = ["predictor"] + [f"eps {e:g}: median / mean / q25-q75" for e in eps_values]
-    body = []
-    for name, by_eps in rows.items():
-        cells = []
-        for e in eps_values:
-            s = by_eps.get(e)
-            cells.append("" if s is None else
-                         f"{s['median']:.1f} / {s['mean']:.1f} / {s['q25']:.0f}-{s['q75']:.0f}")
-        body.append([name, *cells])
-    return markdown_table(header, body)
+    A dict that prints as a markdown table (``print(table)``; a notebook renders it).
+    """
+
+    def __str__(self) -> str:
+        from ekm_lite.tables import markdown_table
+
+        eps_values = sorted({e for by_eps in self.values() for e in by_eps})
+        header = ["predictor"] + [f"eps {e:g}: median / mean / q25-q75" for e in eps_values]
+        body = []
+        for name, by_eps in self.items():
+            cells = []
+            for e in eps_values:
+                s = by_eps.get(e)
+                cells.append("" if s is None else f"{s['median']:.1f} / {s['mean']:.1f} / "
+                                                  f"{s['q25']:.0f}-{s['q75']:.0f}")
+            body.append([name, *cells])
+        return markdown_table(header, body)
+
+    def _repr_markdown_(self) -> str:
+        return str(self)
+
+    def __or__(self, other: dict) -> HorizonTable:
+        return HorizonTable({**self, **other})
 
 
 def _outputs_last(a) -> np.ndarray:
     """(B, n) -> (B, n, 1); anything else unchanged."""
     a = np.asarray(a, dtype=np.float64)
     return a[..., None] if a.ndim == 2 else a
+

@@ -10,14 +10,14 @@ from collections.abc import Mapping
 import numpy as np
 
 # One colour per model, used by every chapter so a model looks the same everywhere.
-COLORS = {
+_COLORS = {
     "truth": "black", "extended": "tab:green", "convex": "tab:orange", "koopman": "tab:blue",
     "edmd": "tab:purple", "carleman": "tab:red", "oracle": "tab:cyan",
 }
 
 
 def _color(name: str, index: int) -> str:
-    for key, color in COLORS.items():
+    for key, color in _COLORS.items():
         if key in name.lower():
             return color
     return f"C{index % 10}"
@@ -45,7 +45,7 @@ def plot_prediction(ax_y, ax_u, truth, predictions: Mapping[str, np.ndarray], u_
         y_past = np.asarray(y_past, dtype=float).reshape(-1)
         ax_y.plot(np.arange(-y_past.size + 1, 1), y_past, color="black", lw=2, alpha=0.4,
                   label="observed history")
-    ax_y.plot(steps, truth, color=COLORS["truth"], lw=2, label="true trajectory")
+    ax_y.plot(steps, truth, color=_COLORS["truth"], lw=2, label="true trajectory")
     if eps is not None:
         ax_y.fill_between(steps, truth - eps, truth + eps, color="black", alpha=0.08, lw=0,
                           label=f"truth +- {eps:g}")

@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 
 
-def cell(value) -> str:
+def _cell(value) -> str:
     """One cell's text: ``|`` escaped, line breaks folded, floats left as formatted by caller."""
     return str(value).replace("\\", "\\\\").replace("|", "\\|").replace("\n", " ")
 
@@ -32,10 +32,10 @@ def markdown_table(header: Sequence, rows: Iterable[Sequence]) -> str:
         | A: \\|u\\| <= 1 | 89.1 |
     """
     header = list(header)
-    lines = ["| " + " | ".join(cell(h) for h in header) + " |", "|" + "---|" * len(header)]
+    lines = ["| " + " | ".join(_cell(h) for h in header) + " |", "|" + "---|" * len(header)]
     for i, row in enumerate(rows):
         row = list(row)
         if len(row) != len(header):
             raise ValueError(f"row {i} has {len(row)} cells, the header {len(header)}: {row}")
-        lines.append("| " + " | ".join(cell(c) for c in row) + " |")
+        lines.append("| " + " | ".join(_cell(c) for c in row) + " |")
     return "\n".join(lines)

@@ -17,7 +17,6 @@ import io
 from collections.abc import Mapping
 
 from ekm_lite.data import Windows
-from ekm_lite.evaluate import predict_windows
 from ekm_lite.metrics import valid_horizon
 
 
@@ -43,7 +42,7 @@ def prediction_explorer(predictors: Mapping[str, object], windows: Windows, eps:
                           "pip install 'ekm_lite[plot]'") from err
     from ekm_lite.plotting import plot_prediction
 
-    predictions = {name: predict_windows(p, windows)[:, :steps, 0]
+    predictions = {name: windows.predict(p)[:, :steps, 0]
                    for name, p in predictors.items()}
     truth = windows.head[:, :steps, 0]
     horizons = {name: valid_horizon(p, truth, eps) for name, p in predictions.items()}

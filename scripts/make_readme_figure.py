@@ -20,7 +20,7 @@ from ekm_lite.baselines import (  # noqa: E402
     Polynomial,
     TimeDelay,
 )
-from ekm_lite.evaluate import heldout_windows, predict_windows  # noqa: E402
+from ekm_lite.evaluate import heldout_windows  # noqa: E402
 from ekm_lite.plotting import plot_prediction  # noqa: E402
 from ekm_lite.pretrained import load_pretrained  # noqa: E402
 
@@ -40,7 +40,7 @@ def main(path: Path = FIGURE) -> None:
     for kind, name in shipped.items():  # the three model classes (not the MPC models)
         predictors[name] = load_pretrained("double_well", kind)
     steps = 120
-    predictions = {n: predict_windows(p, window)[0, :steps, 0] for n, p in predictors.items()}
+    predictions = {n: window.predict(p)[0, :steps, 0] for n, p in predictors.items()}
     fig, (ax_y, ax_u) = plt.subplots(2, 1, figsize=(9, 4.2), sharex=True,
                                      gridspec_kw={"height_ratios": [3, 1]})
     plot_prediction(ax_y, ax_u, window.head[0, :steps, 0], predictions,

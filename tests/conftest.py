@@ -1,13 +1,9 @@
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
-
-from ekm_lite.models import make_model
-
-#: The sizes of :func:`tiny_model`: every kind, then what each kind adds.
-TINY_SIZES = {"n_z": 8, "lift_width": 16, "lift_depth": 2}
-TINY_KIND_SIZES = {"koopman": {}, "convex": {"icnn_width": 8},
-                   "extended": {"icnn_width": 8, "map_width": 8}}
+from problems import tiny_model as _tiny_model
 
 
 @pytest.fixture(autouse=True, scope="session")
@@ -29,22 +25,27 @@ def rng():
 
 @pytest.fixture
 def tiny_model():
-    """A factory: ``tiny_model(kind, **overrides)`` builds a fresh model of ``kind`` ("koopman",
-    "convex" or "extended"), float32, in eval mode, with torch seeded first (``seed``, 0 by
-    default) so that the same call gives the same weights.
+    """A factory: ``tiny_model(kind, seed=0, u_box=None, **overrides)``, the same as
+    :func:`problems.tiny_model` (see there); kept as a fixture for the test files that use it."""
+    return _tiny_model
 
-    The sizes are :data:`TINY_SIZES` and :data:`TINY_KIND_SIZES`; ``overrides`` change any
-    config field (``n_y``, ``history``, ``control_map``, ...). ``u_box=5.0`` sets the control
-    box to [-5, 5] (the double well's) without fitting the rest of the normalization; by default
-    the box is the model's own [-1, 1] (``train`` fits the normalization to its data anyway).
-    """
 
-    def build(kind: str, seed: int = 0, u_box: float | None = None, **overrides):
-        torch.manual_seed(seed)
-        model = make_model(kind, "small", **{**TINY_SIZES, **TINY_KIND_SIZES[kind], **overrides})
-        if u_box is not None:
-            model.u_low.fill_(-u_box)
-            model.u_high.fill_(u_box)
-        return model.float().eval()
+@pytest.fixture(autouse=True, scope="session")
+def _one_thread():
+    """One torch thread: the suite runs beside training runs on a 2-core machine, where a
+    second thread only contends (one test ran 8x slower with two)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
 
-    return build
+
+@pytest.fixture(autouse=True, scope="session")
+def _shipped_weights_untouched():
+    """No test may write into the package's shipped weights and cards."""
+    folder = Path(__file__).resolve().parents[1] / "ekm_lite" / "pretrained"
+    before = {p.name: p.stat().st_mtime_ns for p in folder.iterdir()}
+    yield
+    after = {p.name: p.stat().st_mtime_ns for p in folder.iterdir()}
+    assert after == before, "a test changed ekm_lite/pretrained/ (an export that was not " \
+                            "redirected to a temporary folder)"

@@ -1,8 +1,10 @@
-"""The book's API reference (book/api.md) lists every public name of ekm_lite.
+"""The book's API reference (book/api.md) documents exactly the public surface of ekm_lite.
 
-The page's autosummary tables are written by hand, so that each module's section can say what
-belongs to it; this test keeps them complete: every name a package exports (``__all__``) and
-every public function and class a module defines must be in some table.
+The public surface is what the package ``__all__``s (and ``ekm_lite.envs.__all__``) list, plus
+the types those functions return, which the page lists in a table of their own. The tests keep
+page and code together both ways: every public name is in a table, every table entry is public,
+every other name a module defines is private (a leading underscore), and the package
+``__all__``s stay a surface a course user can hold (at most 45 names).
 """
 
 import importlib
@@ -17,8 +19,16 @@ API_PAGE = Path(__file__).resolve().parents[1] / "book" / "api.md"
 
 
 def _resolve(name: str):
-    """The object a dotted name refers to (a module, or an attribute of one)."""
+    """The object a dotted name refers to: attributes first (``ekm_lite.train`` is the function
+    the package exports, not its module), then modules."""
     parts = name.split(".")
+    try:
+        obj = importlib.import_module(parts[0])
+        for attr in parts[1:]:
+            obj = getattr(obj, attr)
+        return obj
+    except AttributeError:
+        pass
     for cut in range(len(parts), 0, -1):
         try:
             obj = importlib.import_module(".".join(parts[:cut]))
@@ -62,6 +72,47 @@ def _public(module) -> dict[str, object]:
     return {f"{module.__name__}.{n}": obj for n, obj in vars(module).items()
             if not n.startswith("_") and getattr(obj, "__module__", None) == module.__name__
             and (inspect.isfunction(obj) or inspect.isclass(obj))}
+
+
+PACKAGES = ["ekm_lite", "ekm_lite.systems", "ekm_lite.nets", "ekm_lite.models",
+            "ekm_lite.baselines", "ekm_lite.mpc"]
+
+
+def _exported() -> dict[int, str]:
+    out = {}
+    for name in [*PACKAGES, "ekm_lite.envs"]:
+        module = importlib.import_module(name)
+        for n in module.__all__:
+            out[id(getattr(module, n))] = f"{name}.{n}"
+    return out
+
+
+def test_the_package_exports_at_most_45_names():
+    names = {n for p in PACKAGES for n in importlib.import_module(p).__all__}
+    assert 35 <= len(names) <= 45, sorted(names)
+
+
+def test_every_table_entry_is_public():
+    exported = _exported()
+    types = _types_table()
+    stray = [entry for key, entry in _tabulated().items()
+             if key not in exported and entry not in types and not inspect.ismodule(
+                 _resolve_entry(entry))]
+    assert not stray, f"book/api.md tabulates names that are not public: {stray}"
+
+
+def _types_table() -> set[str]:
+    """The entries of the page's last table, "The types these return"."""
+    text = API_PAGE.read_text().split("## The types these return", 1)[1]
+    return {line.strip() for line in text.split(":nosignatures:", 1)[1].split("..", 1)[0]
+            .splitlines() if line.strip()}
+
+
+def _resolve_entry(entry: str):
+    try:
+        return _resolve(f"ekm_lite.{entry}")
+    except (ImportError, AttributeError):
+        return _resolve(entry)
 
 
 def test_every_public_name_is_in_a_table():

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from ekm_lite.baselines import CarlemanDoubleWell, OracleDoubleWell, carleman_matrices
-from ekm_lite.baselines.carleman import monomial_exponents
-from ekm_lite.data import make_windows
+from ekm_lite.baselines import CarlemanDoubleWell, OracleDoubleWell
+from ekm_lite.baselines.carleman import _carleman_matrices, _monomial_exponents
+from ekm_lite.data import _make_windows as make_windows
 from ekm_lite.metrics import valid_horizon
 from ekm_lite.systems import DoubleWell
 
@@ -45,8 +45,8 @@ def test_higher_order_follows_the_continuous_flow_longer():
 
 def test_monomial_basis_sizes():
     for order in range(1, 6):
-        assert len(monomial_exponents(2, order)) == (order + 1) * (order + 2) // 2
-    exps, A, N = carleman_matrices([{(1,): -1.0}], [{(0,): 1.0}], 3)  # dx/dt = -x + u
+        assert len(_monomial_exponents(2, order)) == (order + 1) * (order + 2) // 2
+    exps, A, N = _carleman_matrices([{(1,): -1.0}], [{(0,): 1.0}], 3)  # dx/dt = -x + u
     assert exps == [(0,), (1,), (2,), (3,)]
     np.testing.assert_allclose(np.diag(A), [0, -1, -2, -3])  # d/dt x^k = -k x^k + k u x^(k-1)
     np.testing.assert_allclose(N[3, 2], 3)

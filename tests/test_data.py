@@ -2,7 +2,11 @@ import numpy as np
 import pytest
 import torch
 
-from ekm_lite.data import TrajectorySet, atomic_write, make_windows, window_index, window_starts
+from ekm_lite.data import TrajectorySet
+from ekm_lite.data import _atomic_write as atomic_write
+from ekm_lite.data import _make_windows as make_windows
+from ekm_lite.data import _window_index as window_index
+from ekm_lite.data import _window_starts as window_starts
 
 
 def counting_set(chains=2, steps=30, n_y=3, n_u=2):
@@ -94,7 +98,7 @@ def test_atomic_write_leaves_nothing_half_written(tmp_path):
 
 
 def test_a_truncated_cache_file_is_reported_with_its_path_and_regenerated(tmp_path, monkeypatch):
-    from ekm_lite.data import cache_dir
+    from ekm_lite.data import _cache_dir as cache_dir
     from ekm_lite.systems import DoubleWell
 
     monkeypatch.setenv("EKM_LITE_CACHE", str(tmp_path))

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import torch
 
-from ekm_lite.data import cache_dir
+from ekm_lite.data import _cache_dir as cache_dir
 from ekm_lite.systems import DoubleWell
-from ekm_lite.systems.double_well import RestStarts, control_dataset
+from ekm_lite.systems.double_well import _control_dataset, _RestStarts
 
 
 def reference_step(x: float, v: float, c: float) -> tuple[float, float]:
@@ -147,7 +147,7 @@ def test_dataset_rejects_bad_sizes():
 
 def test_rest_starts_begin_at_rest_anywhere_in_the_range_under_small_forces(tmp_path, monkeypatch):
     monkeypatch.setenv("EKM_LITE_CACHE", str(tmp_path))
-    rest = RestStarts(u_max=0.5, x_range=1.2)
+    rest = _RestStarts(u_max=0.5, x_range=1.2)
     data = rest.dataset(n_steps=4_000, n_chains=200, seed=3)
     assert data.y.shape == (200, 21, 1) and data.u.shape == (200, 20, 1)
     assert data.head.shape == (200, 21, 2) and data.head_names == ("x", "v")
@@ -174,13 +174,13 @@ def test_rest_starts_begin_at_rest_anywhere_in_the_range_under_small_forces(tmp_
 
 def test_rest_starts_simulate_the_well_they_are_given():
     slow = DoubleWell(decay=0.5)
-    data = RestStarts(well=slow).dataset(n_steps=200, n_chains=10, seed=0, cache=False)
+    data = _RestStarts(well=slow).dataset(n_steps=200, n_chains=10, seed=0, cache=False)
     np.testing.assert_array_equal(data.head, slow.simulate(data.head[:, 0], data.u))
     assert not np.allclose(data.head, DoubleWell().simulate(data.head[:, 0], data.u))
 
 
 def test_control_dataset_is_the_papers_chains_cut_up_then_rest_starts():
-    data = control_dataset(n_steps=4_000, seed=2, rest_share=0.5, rest_chain=20, cache=False)
+    data = _control_dataset(n_steps=4_000, seed=2, rest_share=0.5, rest_chain=20, cache=False)
     # 2,000 paper steps (50 chains of 40, cut in two) and 2,000 from rest (100 chains of 20)
     assert data.u.shape == (200, 20, 1) and data.y.shape == (200, 21, 1)
     assert data.head.shape == (200, 21, 2) and data.n_steps == 4_000
@@ -193,7 +193,7 @@ def test_control_dataset_is_the_papers_chains_cut_up_then_rest_starts():
             np.testing.assert_array_equal(data.y[k], paper.y[c, s])
             np.testing.assert_array_equal(data.u[k], paper.u[c, i * 20:i * 20 + 20])
             np.testing.assert_array_equal(data.head[k], paper.head[c, s])
-    rest = RestStarts().dataset(n_steps=2_000, n_chains=100, seed=1_002, cache=False)
+    rest = _RestStarts().dataset(n_steps=2_000, n_chains=100, seed=1_002, cache=False)
     np.testing.assert_array_equal(data.u[100:], rest.u)
     np.testing.assert_array_equal(data.head[100:], rest.head)
     np.testing.assert_array_equal(data.y[100:], rest.y)
@@ -202,7 +202,7 @@ def test_control_dataset_is_the_papers_chains_cut_up_then_rest_starts():
 
 @pytest.mark.parametrize("share, n_rest_chains", [(0.0, 0), (0.25, 50), (1.0, 200)])
 def test_control_dataset_rest_share_sets_how_many_chains_start_from_rest(share, n_rest_chains):
-    data = control_dataset(n_steps=4_000, seed=2, rest_share=share, rest_chain=20, cache=False)
+    data = _control_dataset(n_steps=4_000, seed=2, rest_share=share, rest_chain=20, cache=False)
     assert data.u.shape == (200, 20, 1)
     at_rest = data.head[:, 0, 1] == 0  # the paper's chains move after their burn-in
     assert at_rest.sum() == n_rest_chains and at_rest[200 - n_rest_chains:].all()
@@ -214,4 +214,4 @@ def test_control_dataset_rest_share_sets_how_many_chains_start_from_rest(share, 
 
 def test_control_dataset_refuses_a_split_that_does_not_fit_the_chains():
     with pytest.raises(ValueError, match="multiple of rest_chain"):
-        control_dataset(n_steps=4_010, rest_share=0.5, rest_chain=20, cache=False)
+        _control_dataset(n_steps=4_010, rest_share=0.5, rest_chain=20, cache=False)

@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 
 from ekm_lite.baselines import RBF, EDMDc, Identity, Polynomial, TimeDelay
-from ekm_lite.data import TrajectorySet, make_windows
+from ekm_lite.data import TrajectorySet
+from ekm_lite.data import _make_windows as make_windows
 from ekm_lite.systems import DoubleWell
 
 pykoop = pytest.importorskip("pykoop", reason="pykoop is the test-only cross-check")

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from ekm_lite.metrics import format_table, horizon_stats, valid_horizon
+from ekm_lite.metrics import HorizonTable, _horizon_stats, valid_horizon
 
 
 def test_valid_horizon_counts_leading_steps():
@@ -34,13 +34,13 @@ def test_errors():
     with pytest.raises(ValueError, match="truth contains"):
         valid_horizon(np.zeros((2, 3)), np.full((2, 3), np.nan), 0.1)
     with pytest.raises(ValueError, match="at least one"):
-        horizon_stats([])
+        _horizon_stats([])
 
 
 def test_stats_and_table():
-    stats = horizon_stats([1, 2, 3, 4, 100])
+    stats = _horizon_stats([1, 2, 3, 4, 100])
     assert stats == {"median": 3.0, "mean": 22.0, "q25": 2.0, "q75": 4.0, "n": 5}
-    table = format_table({"model": {0.1: stats}})
+    table = str(HorizonTable({"model": {0.1: stats}}))
     assert "| model | 3.0 / 22.0 / 2-4 |" in table
 
 

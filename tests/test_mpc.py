@@ -1,27 +1,33 @@
-"""MPC: the closed-loop harness, the reference NMPC, the Koopman QP, the ICNN exports."""
+"""MPC: the closed-loop harness, the reference NMPC, the Koopman QP, the ICNN controllers.
+
+The plans are checked against independent formulations of the same programs
+(``tests/_mpc_oracle.py``) and against the optimality conditions of the bounded programs:
+the controller clips what it returns, so a bound is only tested on the solver's own plan.
+"""
+
+import copy
 
 import numpy as np
 import pytest
 import torch
 
-pytest.importorskip("casadi")
+ca = pytest.importorskip("casadi")
 pytest.importorskip("cvxpy")
 
-from ekm_lite.mpc import (  # noqa: E402
-    TASKS,
-    Controller,
-    Task,
-    limit_threads,
-    make_controller,
-    run_closed_loop,
-)
+import _mpc_oracle as oracle  # noqa: E402
+from problems import randomize, tiny_model  # noqa: E402
+
+from ekm_lite.mpc import TASKS, make_controller, run_closed_loop  # noqa: E402
+from ekm_lite.mpc._ccp import ConvexPrograms  # noqa: E402
+from ekm_lite.mpc._controller import Controller, limit_threads  # noqa: E402
 from ekm_lite.mpc._derivatives import AffineNet  # noqa: E402
-from ekm_lite.mpc.base import lift  # noqa: E402
-from ekm_lite.mpc.convex import ConvexMPC, ExtendedMPC  # noqa: E402
-from ekm_lite.mpc.cost import TrackingCost  # noqa: E402
-from ekm_lite.mpc.linear import LinearMPC  # noqa: E402
-from ekm_lite.mpc.tasks import stage_costs  # noqa: E402
+from ekm_lite.mpc._icnn_mpc import ConvexMPC, ExtendedMPC  # noqa: E402
+from ekm_lite.mpc._koopman_qp import LinearMPC  # noqa: E402
+from ekm_lite.mpc._tasks import Task  # noqa: E402
+from ekm_lite.mpc._tracking import TrackingCost  # noqa: E402
 from ekm_lite.systems import DoubleWell  # noqa: E402
+
+IPOPT_QUIET = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes"}
 
 
 class Constant(Controller):
@@ -42,7 +48,7 @@ def test_closed_loop_cost_and_history():
     result = run_closed_loop(ctrl, task)
     states = DoubleWell().simulate(np.array([[-1.0, 0.0]]), np.full((1, 20, 1), 0.3))[0]
     np.testing.assert_allclose(result.states, states)
-    assert result.cost == pytest.approx(stage_costs(states, np.full(20, 0.3), 0.5).sum())
+    assert result.cost == pytest.approx(task.cost.stage(states[1:], np.full(20, 0.3)).sum())
     expected = np.sum((states[1:, 0] - 0.5) ** 2 + 0.1 * states[1:, 1] ** 2) + 20 * 0.01 * 0.09
     assert result.cost == pytest.approx(expected)
     y_hist, u_hist = ctrl.seen  # the last call: positions x_17..x_19, forces u_17, u_18
@@ -54,10 +60,13 @@ def test_closed_loop_cost_and_history():
 def test_closed_loop_rejects_a_force_out_of_bounds():
     class Cheat(Constant):
         def __call__(self, y_hist, u_hist):
-            return 2.0
+            return self.u
 
-    with pytest.raises(ValueError, match="bound is"):
-        run_closed_loop(Cheat(0.0), Task("t", 0.0, 1.0, steps=3))
+    with pytest.raises(ValueError, match=r"force at step 0 must lie in \[-1, 1\]"):
+        run_closed_loop(Cheat(2.0), Task("t", 0.0, 1.0, steps=3))
+    with pytest.raises(ValueError, match="non-finite force"):
+        run_closed_loop(Cheat(np.nan), Task("t", 0.0, 1.0, steps=3))
+    assert run_closed_loop(Cheat(1.0), Task("t", 0.0, 1.0, steps=3)).forces.max() == 1.0
 
 
 def test_controller_checks_its_inputs_and_clips():
@@ -113,9 +122,10 @@ def test_linear_qp_respects_the_bound():
 
 
 @pytest.fixture
-def small(tiny_model):
+def small():
     """``small(kind)``: a stable untrained double-well model of ``kind`` (the shared tiny
-    model at the sizes an MPC test needs, with the double well's control box [-5, 5])."""
+    model at the sizes an MPC test needs, with the double well's control box [-5, 5]; an
+    extended model's control map moved off the identity it starts as)."""
 
     def build(kind):
         extra = {"map_width": 16, "bound_decoder": False} if kind == "extended" else {}
@@ -123,26 +133,32 @@ def small(tiny_model):
                            lift_depth=4, u_box=5.0, **extra)
         with torch.no_grad():
             model.dynamics.icnn.W_out.weight.mul_(0.9)  # a stable untrained model
-            if kind == "extended":
-                for p in model.control_map.parameters():
-                    p.add_(0.05 * torch.randn_like(p))
+        if kind == "extended":
+            randomize(model.control_map, scale=0.05)
         return model
 
     return build
 
 
+def _oracle_plan(ctrl, z0, tol=1e-10):
+    """IPOPT on the oracle's CasADi program, from the controller's own cold start."""
+    nlp, forces = oracle.casadi_program(ctrl)
+    solver = ca.nlpsol("oracle", "ipopt", nlp, {**IPOPT_QUIET, "ipopt.tol": tol})
+    sol = solver(x0=ctrl._cold_start(z0), p=z0, lbx=ctrl._lbw, ubx=ctrl._ubw, lbg=ctrl._lbg,
+                 ubg=ctrl._ubg)
+    assert solver.stats()["return_status"] == "Solve_Succeeded"
+    return np.asarray(forces(sol["x"], z0)).ravel()
+
+
 @pytest.mark.parametrize("kind, velocity", [("convex", "head"), ("extended", "head"),
                                             ("extended", "difference")])
-def test_numpy_program_gives_the_plans_of_casadi_derivatives(kind, velocity, small):
-    model, plans = small(kind), []
-    for derivatives in ("numpy", "casadi"):
-        ctrl = make_controller(kind, 1.0, 1.0, model=model, horizon=12,
-                               derivatives=derivatives, velocity=velocity,
-                               ipopt={"ipopt.tol": 1e-10})
-        ctrl(np.full((3, 1), -0.5), np.zeros((2, 1)))
-        assert ctrl.status == "solved"
-        plans.append(ctrl.plan)
-    np.testing.assert_allclose(plans[0]["forces"], plans[1]["forces"], atol=1e-7)
+def test_numpy_program_gives_the_plans_of_an_independent_casadi_program(kind, velocity, small):
+    ctrl = make_controller(kind, 1.0, 1.0, model=small(kind), horizon=12, velocity=velocity,
+                           ipopt={"ipopt.tol": 1e-10})
+    ctrl(np.full((3, 1), -0.5), np.zeros((2, 1)))
+    assert ctrl.status == "solved"
+    np.testing.assert_allclose(ctrl.plan["forces"], _oracle_plan(ctrl, ctrl.plan["lifted0"]),
+                               atol=1e-7)
 
 
 @pytest.mark.parametrize("kind, velocity", [("convex", "difference"), ("extended", "head")])
@@ -183,7 +199,7 @@ def test_convex_plan_replays_through_the_model(kind, small):
     ctrl = make_controller(kind, target=1.0, c_max=1.0, model=model, horizon=12)
     u = ctrl(np.full((3, 1), -0.5), np.zeros((2, 1)))
     plan = ctrl.plan
-    assert abs(u) <= 1.0 and np.abs(plan["forces"]).max() <= 1.0 + 1e-6
+    assert ctrl.status == "solved" and u == plan["forces"][0]
     with torch.no_grad():  # the model's own rollout of the planned forces
         z0 = torch.as_tensor(plan["lifted0"][None], dtype=torch.float32)
         forces = torch.as_tensor(plan["forces"][None, :, None], dtype=torch.float32)
@@ -192,9 +208,23 @@ def test_convex_plan_replays_through_the_model(kind, small):
     np.testing.assert_allclose(x, plan["positions"], atol=tol)
 
 
-def test_ccp_final_iterate_is_feasible_and_its_cost_is_honest(small):
-    from ekm_lite.mpc.ccp import ConvexPrograms
+@pytest.mark.parametrize("kind", ["convex", "extended"])
+def test_icnn_plan_keeps_a_bound_that_binds(kind, small):
+    # with the training box's bound (5) the plan pushes beyond 0.3; with c_max = 0.3 the
+    # solver's own plan (not the clipped force) stays inside and touches the bound
+    model, y, u = small(kind), np.full((3, 1), -0.5), np.zeros((2, 1))
+    free = make_controller(kind, 1.0, 5.0, model=model, horizon=12)
+    free(y, u)
+    assert np.abs(free.plan["forces"]).max() > 0.5
+    ctrl = make_controller(kind, 1.0, 0.3, model=model, horizon=12)
+    force = ctrl(y, u)
+    forces = ctrl.plan["forces"]
+    assert ctrl.status == "solved" and ctrl.clipped == 0 and force == forces[0]
+    assert np.abs(forces).max() <= 0.3 * (1 + 1e-6)
+    assert np.isclose(np.abs(forces), 0.3, rtol=1e-4).any()
 
+
+def test_ccp_final_iterate_is_feasible_and_its_cost_is_honest(small):
     model = small("convex")
     programs = ConvexPrograms(model, target=1.0, c_max=1.0, horizon=5)
     z0 = np.linspace(-0.5, 0.5, model.config.n_z)
@@ -214,74 +244,58 @@ def test_ccp_final_iterate_is_feasible_and_its_cost_is_honest(small):
 
 
 def test_relaxation_is_tight_for_a_monotone_cost_and_monotone_dynamics(small):
-    from ekm_lite.mpc.ccp import ConvexPrograms, monotone_copy
-
-    model = monotone_copy(small("convex"))
+    model = make_controller("convex", model=small("convex"), solver="ccp").monotone_copy()
     g = AffineNet.from_icnn(model.dynamics.icnn)
     rng = np.random.default_rng(0)
     x = rng.normal(size=(50, 9))
     J = g.linearize(x).jacobian[:, :, :8]  # dg/dz: non-negative and contracting
     assert J.min() >= 0 and np.abs(J).sum(2).max() <= 0.9 + 1e-9
-    programs = ConvexPrograms(model, 1.0, 1.0, horizon=6, state_weights=np.ones(8))
-    plan = programs.relaxation(rng.normal(size=8))
+    ctrl = make_controller("convex", 1.0, 1.0, model=model, solver="ccp", horizon=6,
+                           state_weights=np.ones(8))
+    plan = ctrl.programs.relaxation(rng.normal(size=8))
     assert np.abs(plan.slack).max() < 1e-6  # the bound is attained: z_{k+1} = g
     assert plan.cost == pytest.approx(plan.program_cost, rel=1e-6, abs=1e-6)
 
 
 @pytest.mark.parametrize("velocity", ["head", "difference"])
-def test_koopman_controller_answers_within_the_bound(velocity, small):
+def test_koopman_plan_is_the_optimum_of_the_bounded_qp(velocity, small):
     ctrl = make_controller("koopman", target=1.0, c_max=1.0, velocity=velocity)
     u = ctrl(np.full((3, 1), -1.0), np.zeros((2, 1)))
-    assert ctrl.status == "solved" and abs(u) <= 1.0
-    assert ctrl.plan["forces"].shape == (ctrl.horizon,)
+    forces, z0 = ctrl.plan["forces"], ctrl.plan["lifted0"]
+    assert ctrl.status == "solved" and ctrl.clipped == 0 and u == forces[0]
+    assert forces.shape == (ctrl.horizon,) and np.abs(forces).max() <= 1.0
+    at_bound = np.abs(forces) > 1 - 1e-6
+    assert at_bound.any() and not at_bound.all()  # the bound binds, and not everywhere
+    # KKT of min 1/2 u'Hu + q'u s.t. |u| <= 1: no gradient inside, pointing out at the bound
+    q = ctrl.qp.gradient(z0)
+    grad, tol = ctrl.qp.hessian @ forces + q, 1e-6 * np.abs(q).max()
+    assert np.abs(grad[~at_bound]).max() < tol
+    assert (grad[at_bound] * np.sign(forces[at_bound])).max() < tol
+    np.testing.assert_allclose(forces, oracle.koopman_qp(ctrl, z0), atol=1e-5)
     with pytest.raises(ValueError, match="needs a 'koopman' model"):
         make_controller("koopman", model=small("convex"))
 
 
 @pytest.mark.parametrize("velocity", ["head", "difference"])
-def test_direct_qp_solvers_agree_with_the_cvxpy_program(velocity):
-    ctrls = {(solver, direct): make_controller("koopman", target=1.0, c_max=1.0, horizon=30,
-                                               velocity=velocity, solver=solver, direct=direct)
-             for solver, direct in [("CLARABEL", False), ("OSQP", True), ("CLARABEL", True)]}
-    reference = ctrls[("CLARABEL", False)]
+def test_condensed_qp_agrees_with_an_uncondensed_program(velocity):
+    ctrl = make_controller("koopman", target=1.0, c_max=1.0, horizon=30, velocity=velocity)
+    model64 = copy.deepcopy(ctrl.model).double()
     rng = np.random.default_rng(0)
     for _ in range(3):  # histories around the left well: the bound is active on some steps
-        y = -1 + 0.3 * rng.normal(size=(3, 1))
-        u = rng.uniform(-1, 1, size=(2, 1))
-        z0 = lift(reference.model, y, u)
-        U_ref = reference._qp.solve(z0)
-        assert np.isclose(np.abs(U_ref), 1.0, atol=1e-6).any()
-        for ctrl in ctrls.values():
-            U = ctrl._qp.solve(z0)
-            assert np.abs(U).max() <= 1.0 + 1e-9
-            # the same optimum: costs agree to solver tolerance (cvxpy's conic form of the
-            # program is the least accurate of the three), forces closely
-            assert _qp_cost(ctrl._qp, z0, U) == pytest.approx(_qp_cost(ctrl._qp, z0, U_ref),
-                                                              rel=1e-7)
-            np.testing.assert_allclose(U, U_ref, atol=1e-3)
-            outputs = ctrl._qp.outputs(z0, U_ref)  # the condensed map vs stepping the model
-            np.testing.assert_allclose(outputs[:, 0], _step_outputs(ctrl, z0, U_ref), atol=1e-9)
-
-
-def _qp_cost(qp, z0, U):
-    residual = qp._M @ U.ravel() + qp.residual_offset(z0)
-    return residual @ residual + qp._r * np.sum(U**2)
-
-
-def _step_outputs(ctrl, z0, U):
-    z, x = z0, []
-    for u in U:
-        z = ctrl.A @ z + ctrl.B @ u + ctrl.b
-        x.append((ctrl._qp.C @ z + ctrl._qp.d)[0])
-    return np.array(x)
+        z0 = ctrl.state(-1 + 0.3 * rng.normal(size=(3, 1)), rng.uniform(-1, 1, size=(2, 1)))
+        U = ctrl.qp.solve(z0)
+        assert np.isclose(np.abs(U), 1.0, atol=1e-6).any()
+        np.testing.assert_allclose(U[:, 0], oracle.koopman_qp(ctrl, z0), atol=1e-5)
+        with torch.no_grad():  # the condensed outputs against the model's own float64 rollout
+            x = model64.rollout(torch.as_tensor(z0[None]), torch.as_tensor(U[None]))[0, :, 0]
+        np.testing.assert_allclose(ctrl.qp.outputs(z0, U)[:, 0], x.numpy(), atol=1e-9)
 
 
 def test_a_bound_outside_the_training_box_is_refused(small):
-    from ekm_lite.mpc.ccp import ConvexPrograms
-
     for build in (lambda m: ConvexPrograms(m, 1.0, 6.0), lambda m: ConvexMPC(m, 1.0, 6.0)):
-        with pytest.raises(ValueError, match="leaves the model's training box"):
+        with pytest.raises(ValueError, match=r"must lie in \[-5, 5\] \(the model's training"):
             build(small("convex"))
+    ConvexMPC(small("convex"), 1.0, 5.0, horizon=2)  # the box itself is allowed
 
 
 def test_make_controller_picks_from_the_registry(small):
@@ -293,14 +307,15 @@ def test_make_controller_picks_from_the_registry(small):
         ConvexMPC(small("extended"))
     with pytest.raises(ValueError, match="has no solver 'ccp'"):
         make_controller("extended", model=small("extended"), solver="ccp")
+    with pytest.raises(ValueError, match=r"has no solver 'CLARABEL'; choose from \['osqp'\]"):
+        make_controller("koopman", solver="CLARABEL")
 
 
 @pytest.mark.parametrize("kind, velocity", [("convex", "head"), ("extended", "difference")])
 def test_every_program_charges_the_one_tracking_cost(kind, velocity, small):
-    # the IPOPT program's cost of a plan, the CasADi reference's and the closed-loop stage
-    # costs of the same outputs and forces are one number
-    model = small(kind)
-    ctrl = make_controller(kind, 1.0, 1.0, model=model, horizon=6, velocity=velocity)
+    # the IPOPT program's cost and constraints of a plan, the oracle's and the closed-loop
+    # stage costs of the same outputs and forces are the same numbers
+    ctrl = make_controller(kind, 1.0, 1.0, model=small(kind), horizon=6, velocity=velocity)
     ctrl(np.full((3, 1), -0.5), np.zeros((2, 1)))
     plan, program = ctrl.plan, ctrl._program
     w = np.r_[plan["lifted"].ravel(), plan["v"].ravel()]
@@ -309,13 +324,15 @@ def test_every_program_charges_the_one_tracking_cost(kind, velocity, small):
     x_now = ctrl.C[0] @ z0 + ctrl.d[0]
     want = ctrl.cost.stage(Y, plan["forces"], x_now=x_now).sum()
     assert program.cost(w, z0) == pytest.approx(want, rel=1e-10)
-    import casadi as ca
-
-    from ekm_lite.mpc.convex import _casadi_program
-
-    nlp = _casadi_program(model, ctrl.cost, 6, ctrl.C, ctrl.d, ctrl.scale, None)
-    f = ca.Function("f", [nlp["x"], nlp["p"]], [nlp["f"]])
-    assert float(f(w, z0)) == pytest.approx(want, rel=1e-10)
+    nlp, forces = oracle.casadi_program(ctrl)
+    f = ca.Function("f", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]])
+    rng = np.random.default_rng(0)
+    for point in (w, w + 0.1 * rng.normal(size=w.shape)):
+        cost, constraints = (np.asarray(a).ravel() for a in f(point, z0))
+        assert cost[0] == pytest.approx(program.cost(point, z0), rel=1e-10)
+        np.testing.assert_allclose(constraints, program.constraints(point, z0), atol=1e-10)
+        np.testing.assert_allclose(np.asarray(forces(point, z0)).ravel(),
+                                   program.forces(point, z0)[:, 0], atol=1e-12)
 
 
 def test_tracking_cost_difference_velocity_reads_the_position_now():

@@ -1,23 +1,15 @@
 import pytest
 import torch
+from problems import randomize
 
-from ekm_lite.nets import ICNN, ControlMap, ResidualMLP
-
-
-def randomized(net: torch.nn.Module, scale: float = 1.0, seed: int = 0) -> torch.nn.Module:
-    """Perturb every parameter so the checks do not rely on the initialization."""
-    g = torch.Generator().manual_seed(seed)
-    with torch.no_grad():
-        for p in net.parameters():
-            p.add_(scale * torch.randn(p.shape, generator=g, dtype=p.dtype))
-    return net
+from ekm_lite.nets import ICNN, ControlMap, CubicBoundedMap, ResidualMLP
 
 
 @pytest.mark.parametrize("activation", ["softplus", "relu"])
 @pytest.mark.parametrize("depth", [1, 2, 3])
 def test_icnn_is_convex_along_random_segments_in_all_inputs(activation, depth):
     torch.manual_seed(depth)
-    g = randomized(ICNN(6, 4, width=32, depth=depth, activation=activation).double())
+    g = randomize(ICNN(6, 4, width=32, depth=depth, activation=activation).double())
     a, b = torch.randn(2, 2000, 6, dtype=torch.float64) * 3
     lam = torch.rand(2000, 1, dtype=torch.float64)
     with torch.no_grad():
@@ -29,7 +21,7 @@ def test_icnn_is_convex_along_random_segments_in_all_inputs(activation, depth):
 
 
 def test_icnn_hidden_weights_stay_nonnegative_under_any_parameters():
-    g = randomized(ICNN(3, 2, width=8, depth=3), scale=10.0)
+    g = randomize(ICNN(3, 2, width=8, depth=3), scale=10.0)
     for raw in [*g.U, g.U_out]:
         assert (ICNN.positive(raw) >= 0).all()
     with pytest.raises(ValueError, match="unknown activation"):
@@ -42,7 +34,7 @@ def test_icnn_hidden_weights_stay_nonnegative_under_any_parameters():
 ])
 def test_gradcheck_float64(net, inputs):
     torch.manual_seed(0)
-    module = randomized(net().double(), scale=0.3)
+    module = randomize(net().double(), scale=0.3)
     args = tuple(x.double().requires_grad_() for x in inputs())
     assert torch.autograd.gradcheck(module, args)
 
@@ -52,7 +44,7 @@ def test_control_map_gradcheck_and_identity_start():
     h = ControlMap(n_z=3, n_u=2, width=6).double()
     z, u = torch.randn(5, 3, dtype=torch.float64), torch.rand(5, 2, dtype=torch.float64) * 2 - 1
     assert torch.equal(h.encode(z, u), u) and torch.equal(h.decode(z, u), u)
-    randomized(h, scale=0.3)
+    randomize(h, scale=0.3)
     assert torch.autograd.gradcheck(h.encode, (z.requires_grad_(), u.requires_grad_()))
     assert torch.autograd.gradcheck(h.decode, (z, u))
 
@@ -80,22 +72,16 @@ def test_control_map_learns_a_bounded_round_trip():
     assert before["cycle_u"] > 1e-3 and err < 0.05
 
 
-def _randomized_bounded_map(n_u: int, seed: int = 0, scale: float = 3.0, kind: str = "tanh"):
-    from ekm_lite.nets import BoundedControlMap, CubicBoundedMap
-
+def _randomized_cubic_map(n_u: int, seed: int = 0) -> CubicBoundedMap:
+    """A cubic map far from its identity start: large random parameters."""
     torch.manual_seed(seed)
-    cls = {"tanh": BoundedControlMap, "cubic": CubicBoundedMap}[kind]
-    h = cls(n_z=5, n_u=n_u, width=16, depth=2)
-    with torch.no_grad():  # far from the identity start: large, random parameters
-        for p in h.parameters():
-            p.normal_(0.0, scale / max(1, p.shape[-1]) ** 0.5 if p.ndim > 1 else scale)
-    return h
+    return randomize(CubicBoundedMap(n_z=5, n_u=n_u, width=16, depth=2), scale=3.0, seed=seed,
+                     replace=True)
 
 
-@pytest.mark.parametrize("kind", ["tanh", "cubic"])
 @pytest.mark.parametrize("n_u", [1, 3])
-def test_bounded_map_is_exactly_invertible_and_in_the_box_for_any_weights(n_u, kind):
-    h = _randomized_bounded_map(n_u, kind=kind)
+def test_cubic_map_is_exactly_invertible_and_in_the_box_for_any_weights(n_u):
+    h = _randomized_cubic_map(n_u)
     z = torch.randn(2000, 5) * 3
     u = torch.rand(2000, n_u) * 2 - 1
     with torch.no_grad():
@@ -109,22 +95,8 @@ def test_bounded_map_is_exactly_invertible_and_in_the_box_for_any_weights(n_u, k
     assert h.losses(z) == {}
 
 
-def test_bounded_map_is_increasing_in_each_control_and_differentiable():
-    h = _randomized_bounded_map(1).double()
-    z = torch.randn(50, 5, dtype=torch.float64)
-    grid = torch.linspace(-1, 1, 101, dtype=torch.float64)
-    v = torch.stack([h.encode(z, g.expand(50, 1)) for g in grid], 1)  # (50, 101, 1)
-    assert bool((v.diff(dim=1) > 0).all())
-    u = (torch.rand(6, 1, dtype=torch.float64) * 1.8 - 0.9).requires_grad_()
-    zz = torch.randn(6, 5, dtype=torch.float64, requires_grad=True)
-    assert torch.autograd.gradcheck(lambda a, b: h.encode(a, b), (zz, u))
-    assert torch.autograd.gradcheck(lambda a, b: h.decode(a, h.encode(a, b)), (zz, u))
-
-
 def test_cubic_map_is_increasing_differentiable_and_starts_as_the_identity():
-    from ekm_lite.nets import CubicBoundedMap
-
-    h = _randomized_bounded_map(1, kind="cubic").double()
+    h = _randomized_cubic_map(1).double()
     z = torch.randn(50, 5, dtype=torch.float64) * 3
     grid = torch.linspace(-1, 1, 101, dtype=torch.float64)
     v = torch.stack([h.encode(z, g.expand(50, 1)) for g in grid], 1)  # (50, 101, 1)
@@ -140,8 +112,6 @@ def test_cubic_map_is_increasing_differentiable_and_starts_as_the_identity():
 
 
 def test_cubic_map_goes_through_its_encoder_at_the_four_knots():
-    from ekm_lite.nets import CubicBoundedMap
-
     torch.manual_seed(0)
     h = CubicBoundedMap(n_z=5, n_u=2, width=16).double()
     with torch.no_grad():  # a bent encoder of half gain: no parameter needs clipping
@@ -156,18 +126,3 @@ def test_cubic_map_goes_through_its_encoder_at_the_four_knots():
         for s, value in zip((-1.0, 0.0, 0.5, 1.0), h.knot_values(z), strict=True):
             u = torch.full((64, 2), s, dtype=torch.float64)
             torch.testing.assert_close(h.encode(z, u), value)
-
-
-def test_control_map_errors_cover_the_whole_box_and_read_a_bounded_map_as_exact(tiny_model):
-    from ekm_lite.models import make_model
-    from ekm_lite.systems import DoubleWell
-    from ekm_lite.train import control_map_errors
-
-    data = DoubleWell().dataset(n_steps=2_000, n_chains=2, seed=3, progress=False, cache=False)
-    for kind in ("bounded", "bounded_cubic"):
-        model = tiny_model("extended", control_map=kind)
-        model.set_normalization(data.y, -5.0, 5.0, data.head)
-        errors = control_map_errors(model, data, n=64)
-        assert errors["roundtrip_u_max_pct"] < 0.05 and errors["out_of_bounds_max_pct"] == 0
-    with pytest.raises(ValueError, match="unknown control_map"):
-        make_model("extended", "small", control_map="spline")

@@ -1,4 +1,5 @@
-"""The PyBullet quadruped: the URDF edit, determinism, the control modes, the data chunks."""
+"""The PyBullet quadruped: the URDF edit, determinism, the control modes, the data chunks, the
+mirror, and the ceiling's restarts from saved states."""
 
 import json
 import subprocess
@@ -10,14 +11,18 @@ import pytest
 
 pytest.importorskip("pybullet")
 
+from ekm_lite.baselines import OracleQuadruped  # noqa: E402
+from ekm_lite.baselines.quadruped_oracle import _restart  # noqa: E402
+from ekm_lite.data import _WINDOWS_PER_CHAIN  # noqa: E402
+from ekm_lite.evaluate import heldout_windows  # noqa: E402
 from ekm_lite.systems import Quadruped  # noqa: E402
-from ekm_lite.systems.quadruped import (  # noqa: E402
-    ABDUCTION_JOINTS,
-    ACTUATED,
-    OBSERVATIONS,
-    _pybullet,
-    edit_urdf,
-)
+from ekm_lite.systems.quadruped import _edit_urdf, _pybullet  # noqa: E402
+from ekm_lite.systems.quadruped_data import _mirror, _mirrored_chains  # noqa: E402
+
+OBSERVATIONS = Quadruped.observation_names
+ACTUATED = Quadruped.actuated_joints
+ABDUCTION_JOINTS = Quadruped.abduction_joints
+ceiling_windows = OracleQuadruped.ceiling_windows
 
 
 def stock_urdf() -> str:
@@ -26,7 +31,7 @@ def stock_urdf() -> str:
 
 
 def test_urdf_edit_widens_the_box_and_keeps_mass_with_box_inertia():
-    text = edit_urdf(stock_urdf(), (1.5, 1.5, 0.19))
+    text = _edit_urdf(stock_urdf(), (1.5, 1.5, 0.19))
     assert text.count('<box size="1.5 1.5 0.19"/>') == 2  # visual and collision
     assert '<mass value="12"/>' in text
     i_xx = 12 / 12 * (1.5**2 + 0.19**2)
@@ -36,7 +41,7 @@ def test_urdf_edit_widens_the_box_and_keeps_mass_with_box_inertia():
 
 def test_urdf_edit_fails_loudly_on_an_unexpected_file():
     with pytest.raises(RuntimeError, match="expected"):
-        edit_urdf(stock_urdf().replace("0.05 0.25 0.19", "0.1 0.25 0.19"), (1.5, 1.5, 0.19))
+        _edit_urdf(stock_urdf().replace("0.05 0.25 0.19", "0.1 0.25 0.19"), (1.5, 1.5, 0.19))
 
 
 def test_loaded_body_has_the_files_inertia():
@@ -53,14 +58,44 @@ def test_loaded_body_has_the_files_inertia():
     assert masses.sum() == pytest.approx(12 + 4 * (2.75 + 0.625 + 0.2 + 0.15))
 
 
-def test_trajectory_shapes_and_types():
-    traj = Quadruped().random_trajectory(20, seed=3)
+def test_a_trajectory_holds_physical_values():
+    sim = Quadruped()
+    traj = sim.random_trajectory(20, seed=3)
     assert traj.y.shape == (21, len(OBSERVATIONS)) and traj.y.dtype == np.float32
+    assert np.isfinite(traj.y).all() and np.isfinite(traj.com).all()
     assert traj.u.shape == (20, 12) and np.abs(traj.u).max() <= 1
     assert traj.com.shape == (21,) and traj.tipped.shape == (21,)
     assert not traj.tipped.any()
     assert np.allclose(traj.y[:, 0], traj.com, atol=1e-6)  # first observation: the COM height
-    assert 0.05 < traj.com.min() and traj.com.max() < 1.0
+    # the 0.19 m thick body lies no lower than about its half-thickness, and at 4 rad/s random
+    # controls do not throw the robot up
+    assert 0.05 < traj.com.min() and traj.com.max() < 0.6
+    # the up axis (in body coordinates) is a unit vector, pointing up while the body is upright
+    np.testing.assert_allclose(np.linalg.norm(traj.y[:, 2:5], axis=1), 1.0, atol=1e-5)
+    assert (traj.y[:, OBSERVATIONS.index("up_z")] > 0).all()
+    # position-controlled abduction joints stay within the URDF's limits (+-0.43 rad)
+    abduction = [OBSERVATIONS.index(f"q{j}") for j in ABDUCTION_JOINTS]
+    assert np.abs(traj.y[:, abduction]).max() < 0.43 + 0.02
+    # the COM height is the mass-weighted mean of the 17 links' centers of mass: by hand, as
+    # dropped (the standing start, its base at 0.45 m, no step), the legs hanging below the base
+    client, robot, masses = sim.connect()
+    try:
+        heights = [client.getBasePositionAndOrientation(robot)[0][2]] + [
+            client.getLinkState(robot, k)[0][2] for k in range(client.getNumJoints(robot))]
+    finally:
+        client.disconnect()
+    dropped = sim.simulate(np.zeros((0, 12)), burn_in=0)
+    assert dropped.com[0] == pytest.approx(masses @ heights / masses.sum(), abs=1e-9)
+    assert dropped.y[0, OBSERVATIONS.index("base_height")] == pytest.approx(0.45)
+    assert 0.3 < dropped.com[0] < 0.45
+    # zero controls from the same seed: the same run, bit for bit
+    a, b = (sim.simulate(np.zeros((10, 12)), seed=5) for _ in range(2))
+    assert np.array_equal(a.y, b.y) and np.array_equal(a.com, b.com)
+    # the mirror turns a real run over and back: an involution on y and u
+    y_m, u_m = _mirror(traj.y, traj.u)
+    assert not np.array_equal(y_m, traj.y) and not np.array_equal(u_m, traj.u)
+    back_y, back_u = _mirror(y_m, u_m)
+    assert np.array_equal(back_y, traj.y) and np.array_equal(back_u, traj.u)
 
 
 def test_deterministic_by_seed_and_simulate_replays_random_trajectory():
@@ -135,75 +170,83 @@ def test_dataset_chunks_resume_to_the_same_data(tmp_path, monkeypatch):
 
 def test_upright_chains_drops_whole_runs_that_tipped():
     from ekm_lite.data import TrajectorySet
-    from ekm_lite.systems.quadruped import upright_chains
+    from ekm_lite.systems.quadruped_data import _upright_chains
 
     y = np.zeros((3, 5, len(OBSERVATIONS)), dtype=np.float32)
     y[..., OBSERVATIONS.index("up_z")] = 1.0
     y[1, 3, OBSERVATIONS.index("up_z")] = -0.5  # chain 1 tips over once
     data = TrajectorySet(y, np.zeros((3, 4, 12), np.float32), y[..., :1], ("com_height",))
-    kept = upright_chains(data)
+    kept = _upright_chains(data)
     assert kept.y.shape[0] == 2 and kept.params["dropped_chains"] == [1]
 
 
 def test_oracle_at_delta_zero_is_the_straight_run_bit_for_bit():
-    from ekm_lite.baselines import OracleQuadruped
-    from ekm_lite.evaluate import WINDOWS_PER_CHAIN, predict_windows
-
     sim = Quadruped(deterministic_pairs=True)
     T, n = 2, 12
-    windows = sim.ceiling_windows(n_windows=3, horizon=n, max_history=T)
+    windows = ceiling_windows(sim, n_windows=3, horizon=n, max_history=T)
     span = T + n + 1
-    straight = sim.dataset_chain(0, n_steps=WINDOWS_PER_CHAIN * span, n_chains=1, seed=1)
+    straight = sim.dataset_chain(0, n_steps=_WINDOWS_PER_CHAIN * span, n_chains=1, seed=1)
     starts = np.arange(3) * span + T + 1  # the first predicted step of each window
     truth = straight.com[starts[:, None] + np.arange(n)]  # (3, n) float64, no state saved
     assert np.array_equal(windows.y_hist, straight.y[(starts - T - 1)[:, None] + np.arange(T + 1)])
-    exact = predict_windows(OracleQuadruped(windows, delta=0.0), windows)
+    exact = windows.predict(OracleQuadruped(windows, delta=0.0))
     assert exact.shape == (3, n, 1) and np.array_equal(exact[..., 0], truth)
-    off = predict_windows(OracleQuadruped(windows, delta=1e-2), windows)
+    off = windows.predict(OracleQuadruped(windows, delta=1e-2))
     assert not np.array_equal(off, exact) and np.abs(off - exact).max() < 0.2
-    again = predict_windows(OracleQuadruped(windows, delta=1e-2), windows.subset([2, 0]))
+    again = windows.subset([2, 0]).predict(OracleQuadruped(windows, delta=1e-2))
     assert np.array_equal(again, off[[2, 0]])  # a window's offsets do not depend on the batch
 
 
-def test_every_step_oracle_knocks_the_joints_before_each_step():
-    from ekm_lite.baselines import OracleQuadruped
-    from ekm_lite.evaluate import predict_windows
+def test_ceiling_windows_are_laid_out_as_the_heldout_windows(tmp_path, monkeypatch):
+    # one layout for both: the same simulator gives the same windows through the dataset's
+    # worker process and through the ceiling's own saving run (21 windows: a second chain)
+    monkeypatch.setenv("EKM_LITE_CACHE", str(tmp_path))
+    sim = Quadruped(deterministic_pairs=True, burn_in=3)
+    saved = ceiling_windows(sim, n_windows=21, horizon=3, max_history=1)
+    plain = heldout_windows(sim, n_windows=40, horizon=3, max_history=1)
+    assert len(saved) == 21 and saved.head.shape == (21, 3, 1) and len(saved.states) == 21
+    for field in ("y_hist", "u_hist", "u_future"):
+        assert np.array_equal(getattr(saved, field), getattr(plain, field)[:21]), field
+    assert np.array_equal(saved.head[..., 0], plain.head[:21, :, 0])  # the COM height
+    assert saved.tipped.shape == (21, 5) and not saved.tipped.any()
 
+
+def test_every_step_oracle_knocks_the_joints_before_each_step():
     sim = Quadruped(deterministic_pairs=True)
-    windows = sim.ceiling_windows(n_windows=2, horizon=6, max_history=1)
+    windows = ceiling_windows(sim, n_windows=2, horizon=6, max_history=1)
     state, u = windows.states[0], windows.u_future[0]  # (6, 12)
-    run = sim.simulate_from(state, u)
+    run = _restart(sim, state, u)
     once = np.zeros((6, 12))
     once[0] = 1e-2
-    assert np.array_equal(sim.simulate_from(state, u, once).y,
-                          sim.simulate_from(state, u, once[0]).y)
+    assert np.array_equal(_restart(sim, state, u, once).y, _restart(sim, state, u, once[0]).y)
     late = np.zeros((6, 12))
     late[3] = 1e-2  # after observation 3, before step 3: observations 0-3 are the run's
-    knocked = sim.simulate_from(state, u, late)
+    knocked = _restart(sim, state, u, late)
     assert np.array_equal(knocked.y[:4], run.y[:4])
     assert not np.array_equal(knocked.y[4], run.y[4])
-    exact = predict_windows(OracleQuadruped(windows, 0.0, every_step=True), windows)
-    assert np.array_equal(exact, predict_windows(OracleQuadruped(windows, 0.0), windows))
+    exact = windows.predict(OracleQuadruped(windows, 0.0, every_step=True))
+    assert np.array_equal(exact, windows.predict(OracleQuadruped(windows, 0.0)))
     oracle = OracleQuadruped(windows, 1e-2, every_step=True)
     rows = oracle.offsets(0, 6)
     assert rows.shape == (6, 12) and np.array_equal(np.abs(rows), np.full((6, 12), 1e-2))
     start_only = OracleQuadruped(windows, 1e-2)
     assert np.array_equal(rows[0], start_only.offsets(0))  # the first row is the start's
-    every, first = predict_windows(oracle, windows), predict_windows(start_only, windows)
+    every, first = windows.predict(oracle), windows.predict(start_only)
     assert np.array_equal(every[:, 0], first[:, 0]) and not np.array_equal(every, first)
     with pytest.raises(ValueError, match="one row per control"):
-        sim.simulate_from(state, u, np.zeros((5, 12)))
+        _restart(sim, state, u, np.zeros((5, 12)))
 
 
 def test_oracle_and_ceiling_windows_reject_bad_input():
-    from ekm_lite.baselines import OracleQuadruped
     from ekm_lite.data import Windows
 
     with pytest.raises(ValueError, match="deterministic_pairs"):
-        Quadruped().ceiling_windows(n_windows=1, horizon=2)
+        ceiling_windows(Quadruped(), n_windows=1, horizon=2)
     with pytest.raises(ValueError, match="seed 0"):
-        Quadruped(deterministic_pairs=True).ceiling_windows(n_windows=1, horizon=2, seed=0)
-    windows = Quadruped(deterministic_pairs=True).ceiling_windows(1, horizon=2, max_history=1)
+        ceiling_windows(n_windows=1, horizon=2, seed=0)
+    with pytest.raises(ValueError, match="horizon >= 1"):
+        ceiling_windows(n_windows=1, horizon=0)
+    windows = ceiling_windows(n_windows=1, horizon=2, max_history=1)
     with pytest.raises(ValueError, match="delta"):
         OracleQuadruped(windows, delta=-1e-3)
     plain = Windows(windows.y_hist, windows.u_hist, windows.u_future, windows.head)
@@ -214,7 +257,7 @@ def test_oracle_and_ceiling_windows_reject_bad_input():
     with pytest.raises(ValueError, match="matches no saved state"):
         OracleQuadruped(windows).predict(stranger, windows.u_hist[:, :0], windows.u_future)
     with pytest.raises(ValueError, match="restore"):
-        windows.system.simulate_from(b"not a bullet file", np.zeros((2, 12)))
+        _restart(windows.system, b"not a bullet file", np.zeros((2, 12)))
 
 
 def test_from_params_rebuilds_the_simulator_of_a_card():
@@ -225,60 +268,32 @@ def test_from_params_rebuilds_the_simulator_of_a_card():
         Quadruped.from_params({"system": "double_well"})
 
 
-def test_simulator_rebuilt_from_an_observation_starts_at_that_observation():
-    sim = Quadruped()
-    run = sim.random_trajectory(12, seed=4)
-    observation = run.y[10]  # a moving, tilted state
-    assert np.abs(observation[5:11]).max() > 0.05 and observation[4] < 0.9999
-    again = sim.simulate_from_observation(observation, run.u[10:])
-    assert again.y.shape == (3, 35) and again.com.shape == (3,)
-    # the base height, up axis, body-frame velocities and joints as given
-    np.testing.assert_allclose(again.y[0, 1:], observation[1:], atol=1e-5)
-    # the COM height: the run's came from link states one physics substep (1/240 s) old,
-    # the rebuilt one's from the placed links; the body moves about 1 m/s here
-    assert abs(again.y[0, 0] - observation[0]) < 5e-3
-
-
-def test_simulate_from_observation_rejects_bad_input():
-    sim = Quadruped()
-    y = sim.random_trajectory(1, seed=0).y[0]
-    with pytest.raises(ValueError, match="observation"):
-        sim.simulate_from_observation(y[:34], np.zeros((2, 12)))
-    tilted = y.copy()
-    tilted[2:5] = [0.0, 0.0, 2.0]
-    with pytest.raises(ValueError, match="unit length"):
-        sim.simulate_from_observation(tilted, np.zeros((2, 12)))
-    with pytest.raises(ValueError, match=r"\[-1, 1\]"):
-        sim.simulate_from_observation(y, np.full((2, 12), 1.5))
-
-
 def test_the_mirror_image_of_a_step_is_the_step_of_the_mirror_image():
-    from ekm_lite.systems.quadruped import mirror
-
     sim = Quadruped()
-    run = sim.random_trajectory(40, seed=0)
-    for s in (0, 12, 24, 36):
-        u = run.u[s : s + 1]  # (1, 12)
-        step = sim.simulate_from_observation(run.y[s], u).y  # (2, 35)
-        of_mirror = sim.simulate_from_observation(*mirror(run.y[s], u)).y
-        mirrored, _ = mirror(step, u)
-        # a state that is not its own mirror image: the legs' angles differ side to side
-        assert np.abs(of_mirror[0, 11:23] - step[0, 11:23]).max() > 0.1
-        # the COM height agrees to a tenth of a millimetre (the 2 cm band: 200 times that),
-        # the joint angles to a milliradian
+    for seed in range(4):
+        u = np.random.default_rng(seed).uniform(-1, 1, (1, 12))
+        step = sim.simulate(u, burn_in=0).y  # from the standing start as dropped: (2, 35)
+        start_m, u_m = _mirror(step[:1], u)
+        assert np.array_equal(start_m, step[:1])  # the start is its own mirror image
+        mirrored, _ = _mirror(step, u)
+        of_mirror = sim.simulate(u_m, burn_in=0).y
+        # the step itself is not symmetric: the mirror moves its sideways parts and legs
+        assert np.abs(mirrored[1, :23] - step[1, :23]).max() > 0.2
+        # its mirror image is the step of the mirrored controls: the COM height to a tenth of
+        # a millimetre (the 2 cm band: 200 times that); the heights, the up axis, the body's
+        # velocities and the joint angles to 1e-2 (PyBullet's contact solver is not exactly
+        # symmetric: the joint speeds of a landing leg can differ by more)
         assert abs(mirrored[1, 0] - of_mirror[1, 0]) < 1e-4
-        np.testing.assert_allclose(mirrored[1, 11:23], of_mirror[1, 11:23], atol=1e-3)
+        np.testing.assert_allclose(mirrored[1, :23], of_mirror[1, :23], atol=1e-2)
 
 
 def test_mirror_is_an_involution_that_swaps_the_sides():
-    from ekm_lite.systems.quadruped import mirror
-
     rng = np.random.default_rng(0)
     y = rng.normal(size=(4, 3, 35)).astype(np.float32)
     u = rng.uniform(-1, 1, (4, 2, 12)).astype(np.float32)
-    y_m, u_m = mirror(y, u)
+    y_m, u_m = _mirror(y, u)
     assert y_m.dtype == np.float32 and u_m.shape == u.shape
-    back_y, back_u = mirror(y_m, u_m)
+    back_y, back_u = _mirror(y_m, u_m)
     assert np.array_equal(back_y, y) and np.array_equal(back_u, u)
     q = OBSERVATIONS.index
     assert np.array_equal(y_m[..., q("com_height")], y[..., q("com_height")])
@@ -289,24 +304,23 @@ def test_mirror_is_an_involution_that_swaps_the_sides():
     assert np.array_equal(y_m[..., q("dq9")], y[..., q("dq1")])
     assert np.array_equal(u_m[..., ACTUATED.index(0)], -u[..., ACTUATED.index(8)])
     with pytest.raises(ValueError, match="last dimension 12"):
-        mirror(y, u[..., :11])
+        _mirror(y, u[..., :11])
 
 
 def test_mirrored_chains_doubles_the_data_and_mirrors_the_head_by_name():
     from ekm_lite.data import TrajectorySet
-    from ekm_lite.systems.quadruped import mirror, mirrored_chains
 
     rng = np.random.default_rng(1)
     y = rng.normal(size=(3, 5, 35)).astype(np.float32)
     u = rng.uniform(-1, 1, (3, 4, 12)).astype(np.float32)
     names = ("com_height", "q8", "q0", "up_y")  # any order, each with its mirror image
     head = y[..., [OBSERVATIONS.index(n) for n in names]]
-    data = mirrored_chains(TrajectorySet(y, u, head, names, {"system": "quadruped"}))
+    data = _mirrored_chains(TrajectorySet(y, u, head, names, {"system": "quadruped"}))
     assert data.y.shape == (6, 5, 35) and data.params["mirrored"] is True
-    y_m, u_m = mirror(y, u)
+    y_m, u_m = _mirror(y, u)
     assert np.array_equal(data.y[3:], y_m) and np.array_equal(data.u[3:], u_m)
     assert np.array_equal(data.head[3:], y_m[..., [OBSERVATIONS.index(n) for n in names]])
     with pytest.raises(ValueError, match=r"mirror images \['q8'\]"):
-        mirrored_chains(TrajectorySet(y, u, head[..., 2:3], ("q0",)))
+        _mirrored_chains(TrajectorySet(y, u, head[..., 2:3], ("q0",)))
     with pytest.raises(ValueError, match="not observations"):
-        mirrored_chains(TrajectorySet(y, u, head[..., :1], ("x",)))
+        _mirrored_chains(TrajectorySet(y, u, head[..., :1], ("x",)))

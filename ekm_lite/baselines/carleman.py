@@ -27,13 +27,13 @@ from ekm_lite.systems.double_well import DoubleWell
 Coefficients = dict[tuple[int, ...], float]
 
 
-def monomial_exponents(n_states: int, order: int) -> list[tuple[int, ...]]:
+def _monomial_exponents(n_states: int, order: int) -> list[tuple[int, ...]]:
     """All exponent tuples of total degree 0..order, sorted by degree (the constant first)."""
     exps = [e for e in product(range(order + 1), repeat=n_states) if sum(e) <= order]
     return sorted(exps, key=lambda e: (sum(e), tuple(-a for a in e)))
 
 
-def carleman_matrices(drift: list[Coefficients], control: list[Coefficients], order: int):
+def _carleman_matrices(drift: list[Coefficients], control: list[Coefficients], order: int):
     """Truncated Carleman generators A, N for dx_i/dt = drift_i(x) + u control_i(x).
 
     Args:
@@ -46,7 +46,7 @@ def carleman_matrices(drift: list[Coefficients], control: list[Coefficients], or
         d/dt monomials(x) ~= (A + u N) monomials(x).
     """
     n = len(drift)
-    exps = monomial_exponents(n, order)
+    exps = _monomial_exponents(n, order)
     index = {e: k for k, e in enumerate(exps)}
     A, N = np.zeros((len(exps), len(exps))), np.zeros((len(exps), len(exps)))
     for row, a in enumerate(exps):
@@ -92,7 +92,7 @@ class CarlemanDoubleWell:
         g = self.system.damping_rate
         drift = [{(0, 1): 1.0}, {(1, 0): 4.0, (3, 0): -4.0, (0, 1): -g}]
         control = [{}, {(0, 0): 1.0}]
-        self.exponents, self.A, self.N = carleman_matrices(drift, control, order)
+        self.exponents, self.A, self.N = _carleman_matrices(drift, control, order)
         self._x = self.exponents.index((1, 0))
 
     def lift(self, state: np.ndarray) -> np.ndarray:

@@ -35,15 +35,15 @@ class Dictionary:
         """Human-readable feature names, given the names of the input columns."""
         raise NotImplementedError
 
-    def __add__(self, other: Dictionary) -> Concat:
-        return Concat(self, other)
+    def __add__(self, other: Dictionary) -> _Concat:
+        return _Concat(self, other)
 
 
-class Concat(Dictionary):
+class _Concat(Dictionary):
     """The features of several dictionaries side by side."""
 
     def __init__(self, *parts: Dictionary):
-        self.parts = [q for p in parts for q in (p.parts if isinstance(p, Concat) else [p])]
+        self.parts = [q for p in parts for q in (p.parts if isinstance(p, _Concat) else [p])]
 
     def fit(self, X):
         for p in self.parts:

@@ -8,13 +8,14 @@ methods take and return float32 tensors in physical units; the normalization liv
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 import torch
 from torch import nn
 
 from ekm_lite._checks import check_predict_inputs
+from ekm_lite.data import _window_index
 from ekm_lite.nets.mlp import ResidualMLP
 
 
@@ -49,6 +50,14 @@ class ModelConfig:
 
     def __post_init__(self):
         self.head = tuple(self.head)
+        for f in fields(self):  # every size of every model class: an int, at least 1
+            value = getattr(self, f.name)
+            if f.type in ("int", int):
+                low = 0 if f.name in ("history", "observed_head") else 1
+                if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                    raise ValueError(f"{f.name}: must be an integer >= {low}, got {value!r}")
+            elif f.type in ("bool", bool) and not isinstance(value, bool):
+                raise ValueError(f"{f.name}: must be true or false, got {value!r}")
         if not 0 <= self.observed_head <= min(self.n_y, len(self.head)):
             raise ValueError(f"observed_head ({self.observed_head}) must lie in 0..min(n_y, "
                              f"len(head)) = 0..{min(self.n_y, len(self.head))}")
@@ -111,8 +120,13 @@ class LiftedModel(nn.Module):
         self.head_scale.copy_(torch.as_tensor(head.std(0) + 1e-8))
 
     def normalize_u(self, u: torch.Tensor) -> torch.Tensor:
-        """Physical controls -> [-1, 1] over the training box."""
+        """Physical controls -> [-1, 1] over the training box: the box's low corner maps to
+        -1, its high corner to +1, affinely in each coordinate."""
         return (2 * u - self.u_high - self.u_low) / (self.u_high - self.u_low)
+
+    def denormalize_u(self, u: torch.Tensor) -> torch.Tensor:
+        """The inverse of :meth:`normalize_u`: [-1, 1] -> physical controls."""
+        return self.u_low + (u + 1) * (self.u_high - self.u_low) / 2
 
     # ------------------------------------------------------------------ the model
     def lift(self, y_hist: torch.Tensor, u_hist: torch.Tensor) -> torch.Tensor:
@@ -149,6 +163,20 @@ class LiftedModel(nn.Module):
     def rollout(self, z: torch.Tensor, u_future: torch.Tensor) -> torch.Tensor:
         """Predicted outputs at the n steps after z: (B, n_z), (B, n, n_u) -> (B, n, n_out)."""
         return self.head(self.rollout_lifted(z, u_future))[..., : self.config.n_out]
+
+    @torch.no_grad()
+    def lift_histories(self, data, n: int, rng: np.random.Generator) -> torch.Tensor:
+        """The lift of ``n`` random observed histories of a
+        :class:`~ekm_lite.data.TrajectorySet`: (n, n_z), float32, on the CPU."""
+        T = self.history
+        c = rng.integers(data.y.shape[0], size=n)
+        s = rng.integers(data.u.shape[1] - T, size=n)
+        obs, ctl = _window_index(s, T)  # the histories alone: (n, T+1), (n, T)
+        y = torch.as_tensor(data.y[c[:, None], obs], dtype=torch.float32)  # (n, T+1, n_y)
+        u = torch.as_tensor(data.u[c[:, None], ctl], dtype=torch.float32)  # (n, T, n_u)
+        device = self.y_mean.device
+        return torch.cat([self.lift(y[i:i + 8192].to(device), u[i:i + 8192].to(device)).cpu()
+                          for i in range(0, n, 8192)])
 
     @torch.no_grad()
     def predict(self, y_hist, u_hist, u_future) -> np.ndarray:

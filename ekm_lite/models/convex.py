@@ -37,7 +37,7 @@ class ConvexConfig(ModelConfig):
                       "icnn_depth": 2, **kw})
 
 
-class ConvexDynamics(nn.Module):
+class _ConvexDynamics(nn.Module):
     """g(z, v): an ICNN on the concatenation [z, v], started near z' = z.
 
     The ICNN's affine pass-through W_out [z; v] is initialized to [I, 0], so long rollouts
@@ -70,7 +70,7 @@ class ConvexKoopmanModel(LiftedModel):
 
     def __init__(self, config: ConvexConfig):
         super().__init__(config)
-        self.dynamics = ConvexDynamics(config.n_z, config.n_u, config.icnn_width,
+        self.dynamics = _ConvexDynamics(config.n_z, config.n_u, config.icnn_width,
                                        config.icnn_depth, config.activation)
 
     def step_normalized(self, z: torch.Tensor, u: torch.Tensor) -> torch.Tensor:

@@ -1,6 +1,9 @@
-"""Batched values, Jacobians and weighted Hessians of the networks an MPC step differentiates.
+"""The trained networks as the MPC programs see them: one float64 graph, its derivatives.
 
-Internal to :mod:`ekm_lite.mpc` (the ICNN controllers' program uses it).
+Internal to :mod:`ekm_lite.mpc`: the ICNN controllers' IPOPT program evaluates and
+differentiates an :class:`AffineNet`, and the CCP writes the same graph into cvxpy
+(``ekm_lite.mpc._ccp``); both read the torch weights through :meth:`AffineNet.from_icnn` and
+:meth:`AffineNet.from_residual_mlp` only.
 
 Both networks the ICNN controllers differentiate, the ICNN g(z, v) and the control map's
 decoder, are *affine-elementwise* graphs: every hidden layer applies an elementwise activation
@@ -23,9 +26,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ekm_lite.mpc.networks import float64, icnn_weights
 from ekm_lite.nets.icnn import ICNN
 from ekm_lite.nets.mlp import ResidualMLP
+
+
+def float64(t) -> np.ndarray:
+    """A torch tensor (or parameter) as a float64 numpy array, detached."""
+    return t.detach().double().cpu().numpy()
 
 
 def _sigmoid(s: np.ndarray) -> np.ndarray:
@@ -66,14 +73,21 @@ class AffineNet:
 
     @classmethod
     def from_icnn(cls, icnn: ICNN) -> AffineNet:
-        """The ICNN's graph in float64 (hidden-to-hidden weights made non-negative)."""
-        weights = icnn_weights(icnn)
-        layers = [weights["W"][0]]
-        for (W, b), U in zip(weights["W"][1:], weights["U"], strict=True):  # U reads s_1..s_k
-            layers.append((np.hstack([W, U]), b))
-        W_out, b_out = weights["W_out"]
-        return cls(tuple(layers), (np.hstack([W_out, weights["U_out"]]), b_out),
-                   weights["activation"])
+        """The ICNN's graph in float64: layer l reads x through W_l and the earlier hidden
+        layers through the non-negative weights ``icnn.positive(U_l)``.
+
+        Example:
+            >>> net = AffineNet.from_icnn(ICNN(3, 2, width=4, depth=2))
+            >>> [A.shape for A, _ in net.layers], net.out[0].shape   # columns: x, s_1, ..
+            ([(4, 3), (4, 7)], (2, 11))
+        """
+        layers = [(float64(icnn.W[0].weight), float64(icnn.W[0].bias))]
+        for layer, raw in zip(icnn.W[1:], icnn.U, strict=True):  # U reads s_1..s_k
+            layers.append((np.hstack([float64(layer.weight), float64(icnn.positive(raw))]),
+                           float64(layer.bias)))
+        out = (np.hstack([float64(icnn.W_out.weight), float64(icnn.positive(icnn.U_out))]),
+               float64(icnn.W_out.bias))
+        return cls(tuple(layers), out, icnn.activation)
 
     @classmethod
     def from_residual_mlp(cls, net: ResidualMLP) -> AffineNet:
@@ -124,20 +138,6 @@ class AffineNet:
             H += P.transpose(0, 2, 1) @ ((delta * d2)[..., None] * P)  # P^T diag(.) P
             adjoint = adjoint[:, :offset] + (delta * d1) @ A  # through pre_l to earlier acts
         return H
-
-    def derivatives(self, x: np.ndarray, weights: np.ndarray | None = None):
-        """Values, Jacobians and (optionally) the Hessian of a weighted output.
-
-        Args:
-            x: (B, n_in) inputs.
-            weights: (B, n_out) output weights w; None skips the Hessian.
-
-        Returns:
-            y (B, n_out), dy/dx (B, n_out, n_in), and d^2 (w . y)/dx^2 (B, n_in, n_in) or None.
-        """
-        lin = self.linearize(x)
-        H = None if weights is None else self.hessian(lin, weights)
-        return lin.value, lin.jacobian, H
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,7 @@ z_0. With x_k = (z_k, v_k) the input of step k, ::
     subject to  z_{k+1} - g(x_k) = 0                          (the ICNN step)
                 -c_max <= u_k = (h^{-1}(x_k) - c) / a <= c_max  (extended models only)
 
-where the first term is the state part of :class:`~ekm_lite.mpc.cost.TrackingCost` (its
+where the first term is the state part of the tracking cost (``ekm_lite.mpc._tracking``; its
 residuals are affine in the outputs C z_k + d, so in w, for both velocity sources) and u_k the
 physical force (for a Convex Koopman model simply (v_k - c) / a, a box on v). Every nonlinear
 term touches one x_k, so the constraint Jacobian and the Lagrangian's Hessian are made of
@@ -22,9 +22,9 @@ import functools
 
 import numpy as np
 
+from ekm_lite.mpc._controller import casadi
 from ekm_lite.mpc._derivatives import AffineNet
-from ekm_lite.mpc.base import casadi
-from ekm_lite.mpc.cost import TrackingCost
+from ekm_lite.mpc._tracking import TrackingCost
 
 
 class LiftedProgram:
@@ -36,9 +36,9 @@ class LiftedProgram:
             Convex Koopman model (u_n = v).
         horizon: N.
         C, d: rows of the lifted state giving the outputs the cost reads (see
-            :func:`~ekm_lite.mpc.base.output_map`).
+            :func:`~ekm_lite.mpc._controller.output_map`).
         cost: the tracking cost.
-        scale: (a, c) with normalized control = a u + c.
+        scale: (a, c) with normalized control ``model.normalize_u(u) = a u + c``.
     """
 
     def __init__(self, g: AffineNet, decoder: AffineNet | None, horizon: int, C: np.ndarray,

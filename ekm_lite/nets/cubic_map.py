@@ -27,14 +27,14 @@ from torch import nn
 
 from ekm_lite.nets.mlp import ResidualMLP
 
-A_MAX = 0.24  # |a|, |b| <= A_MAX keeps psi' >= 1 - 4 A_MAX = 0.04 on [-1, 1]
-R_MIN = 0.01  # the image of each control spans at least 2 R_MIN of the v-box
-KNOTS = (-1.0, 0.0, 0.5, 1.0)  # the controls the encoder is read at
-BISECTIONS = 40  # halvings of [-1, 1] in decode: below float64 resolution near 1
+_A_MAX = 0.24  # |a|, |b| <= _A_MAX keeps _psi' >= 1 - 4 _A_MAX = 0.04 on [-1, 1]
+_R_MIN = 0.01  # the image of each control spans at least 2 _R_MIN of the v-box
+_KNOTS = (-1.0, 0.0, 0.5, 1.0)  # the controls the encoder is read at
+_BISECTIONS = 40  # halvings of [-1, 1] in decode: below float64 resolution near 1
 
 
-def psi(u: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """The normalized cubic u + a (u^2 - 1) + b (u^3 - u): psi(+-1) = +-1."""
+def _psi(u: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """The normalized cubic u + a (u^2 - 1) + b (u^3 - u): _psi(+-1) = +-1."""
     return u + a * (u * u - 1) + b * (u * u * u - u)
 
 
@@ -67,7 +67,7 @@ class CubicBoundedMap(nn.Module):
     def knot_values(self, z: torch.Tensor) -> list[torch.Tensor]:
         """The encoder at u = -1, 0, 1/2, 1 (every coordinate): four (B, n_u) tensors."""
         values = []
-        for s in KNOTS:
+        for s in _KNOTS:
             u = torch.full((z.shape[0], self.n_u), s, dtype=z.dtype, device=z.device)
             values.append(self.gain * (u + self.encoder(torch.cat([z, u], -1))))  # (B, n_u)
         return values
@@ -75,10 +75,10 @@ class CubicBoundedMap(nn.Module):
     def parts(self, z: torch.Tensor):
         """(c, r, a, b), each (B, n_u), clipped into the set where the map is valid."""
         low, mid, half, high = self.knot_values(z)
-        c = ((high + low) / 2).clamp(-(1 - R_MIN), 1 - R_MIN)
-        r = torch.minimum(((high - low) / 2).clamp(min=R_MIN), 1 - c.abs())
-        a = ((c - mid) / r).clamp(-A_MAX, A_MAX)  # psi(0) = -a
-        b = ((0.5 - 0.75 * a - (half - c) / r) * 8 / 3).clamp(-A_MAX, A_MAX)  # psi(1/2)
+        c = ((high + low) / 2).clamp(-(1 - _R_MIN), 1 - _R_MIN)
+        r = torch.minimum(((high - low) / 2).clamp(min=_R_MIN), 1 - c.abs())
+        a = ((c - mid) / r).clamp(-_A_MAX, _A_MAX)  # _psi(0) = -a
+        b = ((0.5 - 0.75 * a - (half - c) / r) * 8 / 3).clamp(-_A_MAX, _A_MAX)  # _psi(1/2)
         return c, r, a, b
 
     def image(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -89,16 +89,16 @@ class CubicBoundedMap(nn.Module):
     def encode(self, z: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """h_z(u): (B, n_z), (B, n_u) normalized controls -> (B, n_u) transformed controls."""
         c, r, a, b = self.parts(z)
-        return c + r * psi(u, a, b)
+        return c + r * _psi(u, a, b)
 
     def decode(self, z: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
         """h_z^{-1}(v) for v in :meth:`image` (outside it, the nearest end of the box is used)."""
         c, r, a, b = self.parts(z)
-        w = ((v - c) / r).clamp(-1.0, 1.0)  # (B, n_u): psi(u) = w has one root in [-1, 1]
+        w = ((v - c) / r).clamp(-1.0, 1.0)  # (B, n_u): _psi(u) = w has one root in [-1, 1]
         low, high = -torch.ones_like(w), torch.ones_like(w)
-        for _ in range(BISECTIONS):
+        for _ in range(_BISECTIONS):
             mid = (low + high) / 2
-            below = psi(mid, a, b) < w
+            below = _psi(mid, a, b) < w
             low, high = torch.where(below, mid, low), torch.where(below, high, mid)
         return (low + high) / 2
 

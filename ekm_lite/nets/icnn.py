@@ -22,7 +22,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-ACTIVATIONS = {"softplus": F.softplus, "relu": F.relu}
+_ACTIVATIONS = {"softplus": F.softplus, "relu": F.relu}
 
 
 class ICNN(nn.Module):
@@ -46,13 +46,13 @@ class ICNN(nn.Module):
     def __init__(self, n_in: int, n_out: int, width: int = 256, depth: int = 2,
                  activation: str = "softplus", out_scale: float = 0.1):
         super().__init__()
-        if activation not in ACTIVATIONS:
+        if activation not in _ACTIVATIONS:
             raise ValueError(f"unknown activation {activation!r}; choose from "
-                             f"{sorted(ACTIVATIONS)}")
+                             f"{sorted(_ACTIVATIONS)}")
         if depth < 1:
             raise ValueError(f"depth must be >= 1, got {depth}")
         self.activation = activation
-        self.act = ACTIVATIONS[activation]
+        self.act = _ACTIVATIONS[activation]
         self.W = nn.ModuleList(nn.Linear(n_in, width) for _ in range(depth))  # x -> layer l
         self.W_out = nn.Linear(n_in, n_out)
         # U[l][j]: hidden layer j -> hidden layer l+1 (j <= l), stored as raw parameters

@@ -4,6 +4,6 @@
 """
 
 from ekm_lite.systems.double_well import DoubleWell
-from ekm_lite.systems.quadruped import Quadruped, Trajectory
+from ekm_lite.systems.quadruped import Quadruped
 
-__all__ = ["DoubleWell", "Quadruped", "Trajectory"]
+__all__ = ["DoubleWell", "Quadruped"]

@@ -15,13 +15,13 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from tqdm import tqdm
 
-from ekm_lite._checks import as_float_array, check_batch, check_bounds
-from ekm_lite.data import TrajectorySet, cached
+from ekm_lite._checks import as_float_array, check_batch, check_bounds, check_chains
+from ekm_lite.data import TrajectorySet, _cached
 
 _DATA_VERSION = 1  # bump when the generator changes, so old caches are not reused
 
 
-def euler_substep(x, v, c, h: float, decay: float):
+def _euler_substep(x, v, c, h: float, decay: float):
     """One Euler substep of the paper's scheme, (x, v) -> (x', v').
 
     Written with operators only, so it runs on floats, numpy arrays, torch tensors and CasADi
@@ -98,7 +98,7 @@ class DoubleWell:
     def _advance(self, x, v, c):
         h, decay = self.dt / self.substeps, self.decay ** (1.0 / self.substeps)
         for _ in range(self.substeps):
-            x, v = euler_substep(x, v, c, h, decay)
+            x, v = _euler_substep(x, v, c, h, decay)
         return x, v
 
     def _check(self, state0, controls, state_name: str = "state0"):
@@ -195,7 +195,7 @@ class DoubleWell:
             x, v, dx, dv = x0, v0, np.zeros_like(x0), np.ones_like(x0)
             for _ in range(self.substeps):  # tangent of the substep, d/dv0
                 dv = (dv + h * (4.0 - 12.0 * x * x) * dx) * decay
-                x, v = euler_substep(x, v, c, h, decay)
+                x, v = _euler_substep(x, v, c, h, decay)
                 dx = dx + h * dv
             residual = x - x1
             v0 = v0 - residual / dx
@@ -237,10 +237,7 @@ class DoubleWell:
             A :class:`~ekm_lite.data.TrajectorySet` with ``y`` (C, L+1, 1), ``u`` (C, L, 1),
             ``head`` (C, L+1, 2) = [x, v], L = n_steps // n_chains.
         """
-        if n_steps <= 0 or n_chains <= 0 or n_steps % n_chains:
-            raise ValueError(
-                f"n_steps ({n_steps}) must be a positive multiple of n_chains ({n_chains})"
-            )
+        check_chains(n_steps, n_chains)
         if burn_in < 0:
             raise ValueError(f"burn_in must be >= 0, got {burn_in}")
         params = dict(
@@ -259,18 +256,18 @@ class DoubleWell:
                 head_names=("x", "v"), params=params,
             )
 
-        return cached(params, make) if cache else make()
+        return _cached(params, make) if cache else make()
 
 
 @dataclass(frozen=True)
-class RestStarts:
+class _RestStarts:
     """Low-amplitude forcing from rest: the states a controller of the double well visits.
 
     The paper's data (``|u| <= 5`` after a burn-in) almost never holds still: its median speed is
     about 1.4. Every chain here starts at rest at a uniformly random position in
     [-x_range, x_range], without burn-in, under forces uniform in [-u_max, u_max]. Mixed into
-    the paper's data (:func:`control_dataset`), it trains models for MPC; its held-out windows
-    (``evaluate.heldout_windows(system=RestStarts())``) score predictions from rest.
+    the paper's data (:func:`_control_dataset`), it trains models for MPC; its held-out windows
+    (``evaluate.heldout_windows(system=_RestStarts())``) score predictions from rest.
 
     Attributes:
         well: the system.
@@ -285,10 +282,7 @@ class RestStarts:
     def dataset(self, n_steps: int, n_chains: int, seed: int, cache: bool = True,
                 progress: bool = False) -> TrajectorySet:
         """``n_chains`` chains of ``n_steps // n_chains`` steps from rest (see the class)."""
-        if n_steps <= 0 or n_chains <= 0 or n_steps % n_chains:
-            raise ValueError(
-                f"n_steps ({n_steps}) must be a positive multiple of n_chains ({n_chains})"
-            )
+        check_chains(n_steps, n_chains)
         params = dict(system="double_well_rest", **asdict(self.well), u_max_rest=self.u_max,
                       x_range=self.x_range, n_steps=n_steps, n_chains=n_chains, seed=seed,
                       version=_DATA_VERSION)
@@ -303,10 +297,10 @@ class RestStarts:
             return TrajectorySet(y=states[..., :1], u=controls, head=states,
                                  head_names=("x", "v"), params=params)
 
-        return cached(params, make) if cache else make()
+        return _cached(params, make) if cache else make()
 
 
-def control_dataset(n_steps: int = 500_000, seed: int = 0, rest_share: float = 0.5,
+def _control_dataset(n_steps: int = 500_000, seed: int = 0, rest_share: float = 0.5,
                     rest_chain: int = 500, cache: bool = True) -> TrajectorySet:
     """Training data for control models: the paper's data mixed with :class:`.RestStarts`.
 
@@ -337,7 +331,7 @@ def control_dataset(n_steps: int = 500_000, seed: int = 0, rest_share: float = 0
             np.concatenate([paper.head[:, i * L: (i + 1) * L + 1] for i in range(k)]),
             paper.head_names, paper.params))
     if n_rest:
-        parts.append(RestStarts().dataset(n_rest, n_rest // rest_chain, seed + 1000,
+        parts.append(_RestStarts().dataset(n_rest, n_rest // rest_chain, seed + 1000,
                                           cache=cache))
     params = dict(system="double_well_control", n_steps=n_steps, seed=seed,
                   rest_share=rest_share, rest_chain=rest_chain,

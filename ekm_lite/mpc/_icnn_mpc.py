@@ -9,7 +9,7 @@ and the force bound becomes the nonlinear constraint ``|h_z^{-1}(v)| <= c_max``:
 is a state-dependent set in v, narrower than the v-box the model was trained on.
 
 Equality with a convex function is not a convex constraint, so IPOPT finds a local optimum.
-:mod:`ekm_lite.mpc.ccp` solves the same problem as a sequence of convex programs and shows
+``ekm_lite.mpc._ccp`` solves the same problem as a sequence of convex programs and shows
 when the convex relaxation z_{k+1} >= g(z_k, v_k) is tight.
 """
 
@@ -19,11 +19,9 @@ import numpy as np
 import torch
 
 from ekm_lite.models.base import LiftedModel
+from ekm_lite.mpc._controller import LearnedController, SolveError, casadi
 from ekm_lite.mpc._derivatives import AffineNet
 from ekm_lite.mpc._nlp import LiftedProgram, ipopt_solver
-from ekm_lite.mpc.base import LearnedController, SolveError, casadi
-from ekm_lite.mpc.cost import TrackingCost
-from ekm_lite.mpc.networks import icnn_casadi, icnn_weights, mlp_casadi
 from ekm_lite.systems.double_well import DoubleWell
 
 
@@ -38,16 +36,10 @@ class ConvexMPC(LearnedController):
         max_iter: IPOPT iterations per warm-started MPC step.
         cold_max_iter: IPOPT iterations for the first solve after :meth:`reset`, which has no
             previous plan and starts from a rollout under zero force, far from the optimum.
-        ipopt: extra CasADi / IPOPT options (e.g. ``{"ipopt.hessian_approximation":
-            "limited-memory"}``).
-        symbolic: "SX" or "MX" for the networks written into CasADi (``derivatives="casadi"``
-            only; default: SX for small ones).
+        ipopt: extra CasADi / IPOPT options (e.g. ``{"ipopt.tol": 1e-10}``).
         max_violation: a plan that stopped at ``max_iter`` is used if it violates the model's
             equations by at most this much (counted in ``unconverged``); otherwise the
             controller falls back to the shifted previous plan.
-        derivatives: "numpy" (the program and its per-step derivative blocks evaluated in
-            numpy, ``ekm_lite.mpc._nlp``: fast) or "casadi" (the networks written into
-            CasADi, automatic sparse derivatives: the slow, independent reference).
         well: the controlled system (its dt enters the difference velocity).
 
     Attributes:
@@ -60,13 +52,10 @@ class ConvexMPC(LearnedController):
     def __init__(self, model: LiftedModel, target: float = 1.0, c_max: float = 1.0,
                  horizon: int = 40, velocity: str = "head", max_iter: int = 100,
                  cold_max_iter: int = 500, ipopt: dict | None = None,
-                 symbolic: str | None = None, derivatives: str = "numpy",
                  max_violation: float = 1e-3, well: DoubleWell | None = None):
-        if derivatives not in ("numpy", "casadi"):
-            raise ValueError(f"derivatives must be 'numpy' or 'casadi', got {derivatives!r}")
         super().__init__(model, target, c_max, horizon, velocity, well)
         casadi()  # a clear ImportError before any work
-        self.max_violation, self._derivatives = max_violation, derivatives
+        self.max_violation = max_violation
         N, n_z, n_u = horizon, model.config.n_z, model.config.n_u
         self._sizes = (N, n_z, n_u)
         self._program = LiftedProgram(AffineNet.from_icnn(model.dynamics.icnn),
@@ -77,13 +66,8 @@ class ConvexMPC(LearnedController):
         for start, iterations in (("warm", max_iter), ("cold", cold_max_iter)):
             opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
                     "ipopt.max_iter": iterations, **(ipopt or {})}
-            if derivatives == "numpy":
-                self._solvers[start], keep = ipopt_solver(self._program, opts)
-                self._callbacks += keep  # CasADi holds no reference to them
-            else:
-                nlp = _casadi_program(model, self.cost, N, self.C, self.d, self.scale,
-                                      symbolic)
-                self._solvers[start] = casadi().nlpsol("ekm_mpc", "ipopt", nlp, opts)
+            self._solvers[start], keep = ipopt_solver(self._program, opts)
+            self._callbacks += keep  # CasADi holds no reference to them
 
     # ---- what the extended controller changes -------------------------------------------
     def _decoder_net(self) -> AffineNet | None:
@@ -152,10 +136,8 @@ class ConvexMPC(LearnedController):
         if not np.all(np.isfinite(guess)):
             raise SolveError("the model's rollout from this state is not finite")
         solver = self._solvers[start]
-        self._program.z0 = z0  # the numpy program reads it; the CasADi one takes it as p
-        parameter = {"p": z0} if self._derivatives == "casadi" else {}
-        sol = solver(x0=guess, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg, ubg=self._ubg,
-                     **parameter)
+        self._program.z0 = z0  # the program's parameter, read by its callbacks
+        sol = solver(x0=guess, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg, ubg=self._ubg)
         stats = solver.stats()
         w = np.asarray(sol["x"]).ravel()
         if not np.all(np.isfinite(w)):
@@ -215,35 +197,3 @@ class ExtendedMPC(ConvexMPC):
                 torch.as_tensor(zs, dtype=torch.float32),
                 torch.as_tensor(super()._encode(zs, u), dtype=torch.float32)).double().numpy()
 
-
-def _casadi_program(model: LiftedModel, cost: TrackingCost, N: int, C: np.ndarray,
-                    d: np.ndarray, scale: tuple, symbolic: str | None) -> dict:
-    """The MPC program with the networks written into CasADi: nlpsol's {x, p, f, g}."""
-    ca = casadi()
-    n_z, n_u = model.config.n_z, model.config.n_u
-    a, c = scale
-    # SX (scalar graphs) is fastest for small networks; MX keeps big ones as matrix ops
-    sym = getattr(ca, symbolic or ("SX" if n_z * model.config.icnn_width <= 4096 else "MX"))
-    z, v = sym.sym("z", n_z), sym.sym("v", n_u)
-    cse = {"cse": True}  # common subexpressions: dense layers expand to scalar graphs
-    g = ca.Function("g", [z, v], [icnn_casadi(icnn_weights(model.dynamics.icnn),
-                                              ca.vertcat(z, v))], cse)
-    Z, V, z0 = ca.MX.sym("Z", n_z, N), ca.MX.sym("V", n_u, N), ca.MX.sym("z0", n_z)
-    Z_prev = ca.horzcat(z0, Z[:, :-1])
-    constraints = [ca.vec(Z - g.map(N)(Z_prev, V))]
-    U_n = V
-    if model.kind == "extended":  # the decoder h_z^{-1}(v), normalized units
-        dec = ca.Function("dec", [z, v], [v + mlp_casadi(model.control_map.decoder,
-                                                         ca.vertcat(z, v))], cse)
-        U_n = dec.map(N)(Z_prev, V)
-    U = (U_n - c[:, None]) / a[:, None]  # physical forces (n_u, N)
-    if model.kind == "extended":
-        constraints.append(ca.vec(U))
-    Y = ca.mtimes(ca.DM(C), Z) + d  # outputs (p, N); vec(Y) is the row-major (N, p) stack
-    P, base, D = cost.residual_map(N)
-    n_pos = D.shape[1]
-    x_now = ca.mtimes(ca.DM(C[:n_pos]), z0) + d[:n_pos]
-    r = ca.mtimes(ca.DM(P), ca.vec(Y)) + base + ca.mtimes(ca.DM(D), x_now)
-    objective = ca.sumsqr(r) + cost.r_u * ca.sumsqr(U)
-    w = ca.vertcat(ca.vec(Z), ca.vec(V))
-    return {"x": w, "p": z0, "f": objective, "g": ca.vertcat(*constraints)}

@@ -10,6 +10,7 @@ constraint set (an equality with a convex function). Two convex programs bracket
   helps). A tracking cost such as (x - target)^2 is not monotone, so the solver lifts
   unobserved coordinates above g wherever that lowers the cost: the slack of
   :meth:`ConvexPrograms.relaxation` (:attr:`ConvexPlan.slack`) measures by how much.
+  :meth:`CCPMPC.monotone_copy` builds dynamics for which a monotone cost makes it tight.
 * the **penalty convex-concave procedure** (Lipp & Boyd, 2016) keeps z_{k+1} >= g and replaces
   z_{k+1} <= g by z_{k+1} <= g(x^i) + J(x^i)(x - x^i) + s, the linearization at the current
   iterate (which under-estimates the convex g, so the constraint is a restriction), with
@@ -17,7 +18,9 @@ constraint set (an equality with a convex function). Two convex programs bracket
   the sequence converges to a local optimum of the original problem. It is not a global
   method: "globally optimal" holds for each convex subproblem, not for the whole.
 
-Both are built once in cvxpy with parameters (DPP) and solved with Clarabel.
+Both are built once in cvxpy with parameters (DPP) and solved with Clarabel. The controller
+``make_controller("convex", solver="ccp")`` (:class:`CCPMPC`) runs the CCP every step; its
+``programs`` attribute is the :class:`ConvexPrograms` object, the relaxation included.
 """
 
 from __future__ import annotations
@@ -30,17 +33,47 @@ import numpy as np
 import torch
 
 from ekm_lite.models.base import LiftedModel
-from ekm_lite.mpc._derivatives import AffineNet
-from ekm_lite.mpc.base import (
+from ekm_lite.mpc._controller import (
     LearnedController,
     SolveError,
+    control_affine,
     cvxpy,
-    force_scaling,
     limit_threads,
     output_map,
 )
-from ekm_lite.mpc.cost import TrackingCost
-from ekm_lite.mpc.networks import icnn_cvxpy, icnn_weights
+from ekm_lite.mpc._derivatives import AffineNet
+from ekm_lite.mpc._tracking import TrackingCost
+
+
+def icnn_cvxpy(net: AffineNet, x):
+    """An ICNN's graph as a DCP-convex cvxpy expression of an affine expression ``x`` (n_in,).
+
+    softplus becomes ``cp.logistic`` and ReLU ``cp.pos``; every layer reads the earlier hidden
+    layers through non-negative weights, so ``z_next >= icnn_cvxpy(net, x)`` is a valid convex
+    constraint.
+
+    Example:
+        >>> import cvxpy as cp
+        >>> from ekm_lite.nets import ICNN
+        >>> x = cp.Variable(3)
+        >>> icnn_cvxpy(AffineNet.from_icnn(ICNN(3, 2, width=4)), x).is_convex()
+        True
+    """
+    cp = cvxpy()
+    if net.activation not in ("softplus", "relu"):
+        raise ValueError(f"an ICNN has a convex activation, got {net.activation!r}")
+    act = cp.logistic if net.activation == "softplus" else cp.pos
+    n_in, hidden = net.layers[0][0].shape[1], []
+
+    def affine(A: np.ndarray, b: np.ndarray):  # A [x, s_1, .., s_l] + b, block by block
+        expr, start = A[:, :n_in] @ x + b, n_in
+        for s in hidden:
+            expr, start = expr + A[:, start:start + s.shape[0]] @ s, start + s.shape[0]
+        return expr
+
+    for A, b in net.layers:
+        hidden.append(act(affine(A, b)))
+    return affine(*net.out)
 
 
 @dataclass
@@ -72,18 +105,20 @@ class ConvexPrograms:
 
     Args:
         model: a :class:`~ekm_lite.models.ConvexKoopmanModel`.
-        target, c_max: the task (the tracking cost of :class:`~ekm_lite.mpc.cost.TrackingCost`
+        target, c_max: the task (the tracking cost of ``ekm_lite.mpc._tracking.TrackingCost``
             with the model's velocity head).
         horizon: N.
         state_weights: optional (n_z,) positive weights w: the cost becomes
             ``sum_k w . z_k + R |u_k|^2`` instead of the tracking cost. It is non-decreasing in
-            every lifted state, so with dynamics non-decreasing in z (:func:`monotone_copy`)
-            the relaxation is tight: the case where its optimum is the global one.
+            every lifted state, so with dynamics non-decreasing in z
+            (:meth:`CCPMPC.monotone_copy`) the relaxation is tight: the case where its optimum
+            is the global one.
 
     Example:
-        >>> programs = ConvexPrograms(load_pretrained("double_well_control", "convex"),
-        ...                           target=0.0, c_max=1.0, horizon=20)   # doctest: +SKIP
-        >>> plan = programs.relaxation(z0)                                  # doctest: +SKIP
+        >>> from ekm_lite.mpc import make_controller
+        >>> ctrl = make_controller("convex", 0.0, 1.0, solver="ccp")   # doctest: +SKIP
+        >>> z0 = ctrl.state(np.full((3, 1), -1.0), np.zeros((2, 1)))   # doctest: +SKIP
+        >>> plan = ctrl.programs.relaxation(z0)                        # doctest: +SKIP
         >>> plan.slack.max()   # how loose the relaxation is  # doctest: +SKIP
     """
 
@@ -95,12 +130,11 @@ class ConvexPrograms:
         self.model, self.N, self.target, self.c_max = model, horizon, target, c_max
         self.last_status: str | None = None  # the solver's status of the latest program
         n_z, n_u, N = model.config.n_z, model.config.n_u, horizon
-        self._a, self._c = force_scaling(model, c_max)  # normalized = a u + c
+        self._a, self._c = control_affine(model, c_max)  # normalized = a u + c
         self.C, self.d = output_map(model, "head")
         self.tracking = TrackingCost(target)
         P, base, _ = self.tracking.residual_map(N)  # no difference velocity: D = 0
-        self.weights = icnn_weights(model.dynamics.icnn)
-        self._g = AffineNet.from_icnn(model.dynamics.icnn)  # numpy float64 g and Jacobians
+        self._g = AffineNet.from_icnn(model.dynamics.icnn)  # float64 g, Jacobians, cvxpy
         self.z0 = cp.Parameter(n_z)
         self.Z, self.V = cp.Variable((N, n_z)), cp.Variable((N, n_u))
         self.S = cp.Variable((N, n_z), nonneg=True)
@@ -111,7 +145,7 @@ class ConvexPrograms:
         self.b = [cp.Parameter(n_z) for _ in range(N)]
         prev = [self.z0] + [self.Z[k] for k in range(N - 1)]
         inputs = [cp.hstack([prev[k], self.V[k]]) for k in range(N)]
-        above = [icnn_cvxpy(self.weights, x) <= self.Z[k] for k, x in enumerate(inputs)]
+        above = [icnn_cvxpy(self._g, x) <= self.Z[k] for k, x in enumerate(inputs)]
         below = [self.Z[k] <= (self.Jz[k] @ self.Z[k - 1] if k else 0) + self.Jv[k] @ self.V[k]
                  + self.b[k] + self.S[k] for k in range(N)]
         box = [cp.abs((self.V - self._c) / self._a) <= c_max]
@@ -210,48 +244,57 @@ class ConvexPrograms:
         return self._plan(z0, value, done)
 
 
-def monotone_copy(model: LiftedModel, contraction: float = 0.9) -> LiftedModel:
-    """A copy of a Convex Koopman model whose ICNN is non-decreasing in the lifted state.
-
-    The ICNN's hidden-to-hidden weights are already non-negative and softplus is increasing, so
-    making every weight that reads z non-negative (``|W|`` on the z columns) makes each output
-    non-decreasing in each z coordinate. Those columns are then scaled so that dg/dz, a
-    non-negative matrix, has infinity norm at most ``contraction`` everywhere (a bound that
-    uses act' <= 1), so rollouts stay bounded. A teaching device for the tight relaxation, not
-    a trained model: its predictions are not the original's.
-    """
-    if model.kind != "convex":
-        raise ValueError(f"monotone_copy needs a convex model, got {model.kind!r}")
-    out = copy.deepcopy(model)
-    n_z = model.config.n_z
-    icnn = out.dynamics.icnn
-    with torch.no_grad():
-        for layer in [*icnn.W, icnn.W_out]:
-            layer.weight[:, :n_z] = layer.weight[:, :n_z].abs()
-        net = AffineNet.from_icnn(icnn)
-        bound = np.vstack([np.eye(n_z), np.zeros((net.layers[0][0].shape[1] - n_z, n_z))])
-        for A, _ in net.layers:  # |d acts / dz| <= bound, entrywise
-            bound = np.vstack([bound, np.abs(A) @ bound])
-        norm = np.abs(net.out[0] @ bound).sum(1).max()  # every term is linear in the z columns
-        for layer in [*icnn.W, icnn.W_out]:
-            layer.weight[:, :n_z] *= contraction / norm
-    return out.eval()
-
-
 class CCPMPC(LearnedController):
     """Convex Koopman MPC solved by the penalty CCP each step (slow: a teaching controller).
 
     Each step starts the procedure from the previous plan's controls, shifted by one step.
+
+    Args:
+        model: a convex model (``load_pretrained("double_well_control", "convex")``).
+        target, c_max: the task.
+        horizon: N.
+        state_weights: plan with the monotone cost ``sum_k w . z_k + R |u_k|^2`` instead of
+            the tracking cost (see :class:`ConvexPrograms`).
+        **ccp_options: passed to :meth:`ConvexPrograms.ccp` (``tau``, ``growth``, ``rounds``..).
+
+    Attributes:
+        programs: the :class:`ConvexPrograms` of the model, the task and the horizon: the
+            relaxation (``programs.relaxation(z0)``) and the CCP.
     """
 
     kind = "convex"
     model_kinds = ("convex",)
 
     def __init__(self, model: LiftedModel, target: float = 1.0, c_max: float = 1.0,
-                 horizon: int = 20, **ccp_options):
+                 horizon: int = 20, state_weights: np.ndarray | None = None, **ccp_options):
         super().__init__(model, target, c_max, horizon)
-        self.programs = ConvexPrograms(model, target, c_max, horizon)
+        self.programs = ConvexPrograms(model, target, c_max, horizon, state_weights)
         self.ccp_options = ccp_options
+
+    def monotone_copy(self, contraction: float = 0.9) -> LiftedModel:
+        """A copy of the controller's model whose ICNN is non-decreasing in the lifted state.
+
+        The ICNN's hidden-to-hidden weights are already non-negative and softplus is
+        increasing, so making every weight that reads z non-negative (``|W|`` on the z
+        columns) makes each output non-decreasing in each z coordinate. Those columns are then
+        scaled so that dg/dz, a non-negative matrix, has infinity norm at most ``contraction``
+        everywhere (a bound that uses act' <= 1), so rollouts stay bounded. A teaching device
+        for the tight relaxation, not a trained model: its predictions are not the original's.
+        """
+        out = copy.deepcopy(self.model)
+        n_z = out.config.n_z
+        icnn = out.dynamics.icnn
+        with torch.no_grad():
+            for layer in [*icnn.W, icnn.W_out]:
+                layer.weight[:, :n_z] = layer.weight[:, :n_z].abs()
+            net = AffineNet.from_icnn(icnn)
+            bound = np.vstack([np.eye(n_z), np.zeros((net.layers[0][0].shape[1] - n_z, n_z))])
+            for A, _ in net.layers:  # |d acts / dz| <= bound, entrywise
+                bound = np.vstack([bound, np.abs(A) @ bound])
+            norm = np.abs(net.out[0] @ bound).sum(1).max()  # each term is linear in the z columns
+            for layer in [*icnn.W, icnn.W_out]:
+                layer.weight[:, :n_z] *= contraction / norm
+        return out.eval()
 
     def optimize(self, z0: np.ndarray) -> dict:
         shifted = self.warm_start()

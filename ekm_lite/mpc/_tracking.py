@@ -13,8 +13,10 @@ of squares of residuals affine in the stacked outputs Y = (y_1, .., y_N)::
 
     r = P vec(Y) + base + D x_0,        J_state = |r|^2 ,
 
-so a QP, an NLP in numpy, a CasADi graph and a cvxpy program all build it from the same
-(P, base, D): :meth:`TrackingCost.residual_map`.
+so the QP, the numpy program handed to IPOPT, the CasADi graph of the NMPC reference and the
+cvxpy programs of the CCP all build it from the same (P, base, D):
+:meth:`TrackingCost.residual_map`. A task's closed-loop cost is this cost on the true states
+(:attr:`ekm_lite.mpc.Task.cost`); a controller plans with it (``Controller.cost``).
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-Q_X, Q_V, R_U = 1.0, 0.1, 0.01  # the task's weights: position, velocity, force
+Q_X, Q_V, R_U = 1.0, 0.1, 0.01  # the tasks' weights: position, velocity, force
 
 VELOCITIES = ("head", "difference")
 

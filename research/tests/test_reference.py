@@ -1,5 +1,9 @@
-"""The unstructured reference of ``benchmarks/quadruped_reference.py``: a step model trained by
-the library's trainer, with or without a lift."""
+"""The unstructured reference of ``research/quadruped_reference.py``: a step model trained by
+the library's trainer, with or without a lift.
+
+Part of the research record: written against commit dcf32cd (see ``research/README.md``), not
+collected by the main ``pytest`` run (``testpaths = ["tests"]``).
+"""
 
 import sys
 from pathlib import Path
@@ -11,7 +15,7 @@ import torch
 from ekm_lite.systems import DoubleWell
 from ekm_lite.train import TrainConfig, train
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # research/
 from quadruped_reference import MLPStepModel, StepConfig, build  # noqa: E402
 
 

@@ -7,16 +7,19 @@ A task starts the particle at rest at x = -1 (the history a controller sees: T +
     J = sum_{k=1..150} [(x_k - target)^2 + 0.1 v_k^2] + sum_{k=0..149} 0.01 u_k^2
 
 and a run succeeds when ``|x - target| < 0.05`` and ``|v| < 0.05`` on each of its last 10 steps.
+``Task.cost`` is that cost (the tracking cost every controller plans with, on the true states).
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from ekm_lite.mpc.cost import TrackingCost
+from ekm_lite._checks import check_bounds
+from ekm_lite.mpc._tracking import TrackingCost
 from ekm_lite.systems.double_well import DoubleWell
 
 
@@ -32,6 +35,14 @@ class Task:
         x0: the start position (at rest).
         best_cost: the best open-loop cost over the whole run found offline on the true map
             (a search from 38 starts, where iLQR and IPOPT agreed to 1e-8), for reference only.
+
+    Example:
+        >>> task = Task("test", target=1.0, c_max=1.0)
+        >>> task.cost.q_x, task.cost.q_v, task.cost.r_u   # the weights of J
+        (1.0, 0.1, 0.01)
+        >>> states = np.array([[-1.0, 0.0], [0.0, 1.0]])  # [x, v] at steps 0 and 1
+        >>> float(task.cost.stage(states[1:], [0.5]).sum())   # (0 - 1)^2 + 0.1 + 0.01 / 4
+        1.1025
     """
 
     name: str
@@ -40,6 +51,13 @@ class Task:
     steps: int = 150
     x0: float = -1.0
     best_cost: float | None = None
+
+    @property
+    def cost(self) -> TrackingCost:
+        """The closed-loop cost J: ``cost.stage(states[1:], forces)`` is the cost of each step
+        k = 0..N-1, ``r_u u_k^2`` plus the state cost at k + 1, for true states (N + 1, 2)
+        [x, v] from the start; ``cost.q_x``, ``cost.q_v``, ``cost.r_u`` are its weights."""
+        return TrackingCost(self.target)
 
 
 #: The closed-loop tasks by name, A (well to well) and B (hilltop) at several force bounds.
@@ -50,16 +68,6 @@ TASKS = {
     "B5": Task("B: hilltop, |u| <= 5", 0.0, 5.0, best_cost=5.139),
     "A05": Task("A: well to well, |u| <= 0.5", 1.0, 0.5, best_cost=205.44),
 }
-
-
-def stage_costs(states: np.ndarray, forces: np.ndarray, target: float) -> np.ndarray:
-    """Cost of each step k = 0..N-1: 0.01 u_k^2 plus the state cost at k + 1.
-
-    Args:
-        states: (N + 1, 2) [x, v] from the start.
-        forces: (N,) forces.
-    """
-    return TrackingCost(target).stage(np.asarray(states, float)[1:], forces)
 
 
 @dataclass
@@ -92,8 +100,9 @@ def in_box(states: np.ndarray, target: float, tol: float = 0.05) -> np.ndarray:
     return (np.abs(states[:, 0] - target) < tol) & (np.abs(states[:, 1]) < tol)
 
 
-def run_closed_loop(controller, task: Task, steps: int | None = None,
-                    well: DoubleWell | None = None, keep_plans: bool = False) -> ClosedLoop:
+def run_closed_loop(controller: Callable[[np.ndarray, np.ndarray], float], task: Task,
+                    steps: int | None = None, well: DoubleWell | None = None,
+                    keep_plans: bool = False) -> ClosedLoop:
     """Run ``controller`` on the true double well for one task.
 
     The controller sees only past positions and forces: at step k it gets the positions
@@ -109,6 +118,15 @@ def run_closed_loop(controller, task: Task, steps: int | None = None,
 
     Raises:
         ValueError: a controller returned a non-finite force or one outside +-c_max.
+
+    Example:
+        >>> class Push:   # any callable with ``history`` and ``reset()`` is a controller
+        ...     history = 1
+        ...     def reset(self): pass
+        ...     def __call__(self, y_hist, u_hist): return 1.0
+        >>> run = run_closed_loop(Push(), Task("push", target=1.0, c_max=1.0), steps=3)
+        >>> run.states.shape, run.success
+        ((4, 2), False)
     """
     well = well or DoubleWell()
     steps = task.steps if steps is None else steps
@@ -124,9 +142,10 @@ def run_closed_loop(controller, task: Task, steps: int | None = None,
         u = controller(np.array(x_hist[-(T + 1):])[:, None], np.array(u_hist[-T:] if T else [])
                        .reshape(T, 1))
         times[k] = time.perf_counter() - start
-        if not np.isfinite(u) or abs(u) > task.c_max + 1e-9:
-            raise ValueError(f"controller returned force {u!r} at step {k}; the bound is "
-                             f"+-{task.c_max}")
+        if not np.isfinite(u):
+            raise ValueError(f"controller returned the non-finite force {u!r} at step {k}")
+        check_bounds(f"the force at step {k}", np.array([u], dtype=float), -task.c_max,
+                     task.c_max, context=" (the task's bound +-c_max)")
         forces[k] = u = float(np.clip(u, -task.c_max, task.c_max))
         states[k + 1] = well.step(states[k : k + 1], [[u]])[0]
         x_hist.append(states[k + 1, 0])
@@ -139,6 +158,6 @@ def run_closed_loop(controller, task: Task, steps: int | None = None,
     if ok[-1]:
         outside = np.flatnonzero(~ok)
         arrival = int(outside[-1] + 2) if len(outside) else 1
-    return ClosedLoop(task, states, forces, times, float(stage_costs(states, forces,
-                      task.target).sum()), success, arrival,
+    cost = float(task.cost.stage(states[1:], forces).sum())
+    return ClosedLoop(task, states, forces, times, cost, success, arrival,
                       int(getattr(controller, "clipped", 0)), plans)

@@ -1,4 +1,4 @@
-"""What every controller shares: the call convention, the lift, warm starts and fallback.
+"""What every controller shares: the call convention, the state, warm starts and fallback.
 
 A controller is called with the history a real one would have, positions y_0..y_T (T + 1, 1)
 and past forces u_0..u_{T-1} (T, 1), and returns the next force as a float inside
@@ -7,8 +7,8 @@ checks, the thread limit, the state estimate (:meth:`~ekm_lite.mpc.Controller.st
 model's lift for a learned controller), the previous solution shifted by one step as the next
 warm start, the plan, and the fallback to the previous plan when a solve fails. A controller
 file holds only its own program: :meth:`~ekm_lite.mpc.Controller.optimize` maps a state to a
-plan, or raises :class:`SolveError`. The cost it plans with is ``Controller.cost``, a
-:class:`~ekm_lite.mpc.cost.TrackingCost` whose timestep is the controlled system's.
+plan, or raises :class:`SolveError`. The cost it plans with is ``Controller.cost``, the
+tracking cost (``ekm_lite.mpc._tracking``) with the controlled system's timestep.
 """
 
 from __future__ import annotations
@@ -18,11 +18,12 @@ import functools
 
 import numpy as np
 import torch
+from numpy.typing import ArrayLike
 
-from ekm_lite._checks import as_float_array, optional_import
+from ekm_lite._checks import as_float_array, check_bounds, optional_import
 from ekm_lite._threads import torch_threads
 from ekm_lite.models.base import LiftedModel
-from ekm_lite.mpc.cost import VELOCITIES, TrackingCost
+from ekm_lite.mpc._tracking import VELOCITIES, TrackingCost
 from ekm_lite.systems.double_well import DoubleWell
 
 
@@ -64,21 +65,23 @@ class SolveError(RuntimeError):
 class Controller:
     """Base class of the MPC controllers.
 
-    Subclasses implement :meth:`optimize` (and :meth:`state`, unless they plan on a learned
-    model's lifted state, which :class:`~ekm_lite.mpc.base.LearnedController` provides); a
-    controller too simple for a plan may override :meth:`solve` instead.
+    Subclasses implement :meth:`optimize` and :meth:`state` (the learned controllers plan on
+    the model's lifted state); a controller too simple for a plan may override :meth:`solve`
+    instead. :func:`~ekm_lite.mpc.make_controller` builds the shipped ones.
 
     Args:
         target, c_max: the task.
         history: T, the number of past forces the controller reads.
         horizon: N, the steps it plans ahead.
-        velocity: the cost's velocity source, "head" or "difference" (see
-            :class:`~ekm_lite.mpc.cost.TrackingCost`).
+        velocity: the cost's velocity source, "head" (the model's velocity output) or
+            "difference" (differences of consecutive predicted positions over ``dt``).
         well: the controlled system (default: the paper's double well); its ``dt`` is the
             cost's.
 
     Attributes:
-        cost: the :class:`~ekm_lite.mpc.cost.TrackingCost` the plans minimize.
+        cost: the tracking cost the plans minimize, the closed loop's (``Task.cost``) with
+            this controller's velocity source and timestep: ``q_x``, ``q_v``, ``r_u``,
+            ``target``, ``stage(Y, forces, x_now)``.
         plan: the last plan (a dict of arrays: ``forces`` and predicted ``positions``, ...).
         status: "solved", or what went wrong in the last solve.
         clipped: how many returned forces were clipped to the bound since :meth:`reset`.
@@ -114,7 +117,7 @@ class Controller:
         self._shift = 0
         self._solution: tuple | None = None
 
-    def __call__(self, y_hist, u_hist) -> float:
+    def __call__(self, y_hist: ArrayLike, u_hist: ArrayLike) -> float:
         T = self.history
         y_hist = as_float_array("y_hist", y_hist, 2, 1)
         u_hist = as_float_array("u_hist", u_hist, 2, 1)
@@ -132,8 +135,7 @@ class Controller:
         """The next force from checked (T + 1, 1) positions and (T, 1) forces; sets ``status``.
 
         Estimates the state, optimizes a plan from it and returns the plan's first force; if
-        :meth:`optimize` raises :class:`~ekm_lite.mpc.base.SolveError`, returns the previous
-        plan's next force.
+        :meth:`optimize` raises :class:`SolveError`, returns the previous plan's next force.
         """
         state = self.state(y_hist, u_hist)
         try:
@@ -189,9 +191,12 @@ class LearnedController(Controller):
 
     Attributes:
         model: the model, in eval mode.
-        scale: (a, c) with normalized control = a u + c (:func:`force_scaling`).
+        scale: (a, c) with ``model.normalize_u(u) = a u + c`` (:func:`control_affine`).
         C, d: the rows of the lifted state giving the outputs the cost reads
             (:func:`output_map`).
+
+    Raises:
+        ValueError: a model of another kind, or ``c_max`` outside its training box.
     """
 
     model_kinds: tuple[str, ...] = ()
@@ -202,33 +207,36 @@ class LearnedController(Controller):
             raise ValueError(f"{type(self).__name__} needs a model of kind "
                              f"{' or '.join(map(repr, self.model_kinds))}, got {model.kind!r}")
         self.model = model.eval()
-        self.scale = force_scaling(model, c_max)
+        self.scale = control_affine(model, c_max)
         self.C, self.d = output_map(model, velocity)
         super().__init__(target, c_max, model.history, horizon, velocity, well)
 
     def state(self, y_hist: np.ndarray, u_hist: np.ndarray) -> np.ndarray:
-        """z_T, the model's lift of the history (float64)."""
-        return lift(self.model, y_hist, u_hist)
+        """z_T, the model's lift of one history (T + 1, n_y), (T, n_u), as float64."""
+        with torch.no_grad():
+            z = self.model.lift(torch.as_tensor(y_hist[None], dtype=torch.float32),
+                                torch.as_tensor(u_hist[None], dtype=torch.float32))
+        return z[0].double().numpy()
 
 
-def lift(model: LiftedModel, y_hist: np.ndarray, u_hist: np.ndarray) -> np.ndarray:
-    """z_T of one history (T+1, n_y), (T, n_u), float64."""
-    with torch.no_grad():
-        z = model.lift(torch.as_tensor(y_hist[None], dtype=torch.float32),
-                       torch.as_tensor(u_hist[None], dtype=torch.float32))
-    return z[0].double().numpy()
+def control_affine(model: LiftedModel, c_max: float) -> tuple[np.ndarray, np.ndarray]:
+    """(a, c) with ``model.normalize_u(u) = a u + c``, for forces ``|u| <= c_max``.
 
-
-def force_scaling(model: LiftedModel, c_max: float) -> tuple[np.ndarray, np.ndarray]:
-    """(a, c) with normalized control = a u + c for physical forces u of the model's box.
+    The model's normalization is affine, so its own method read at u = 0 and u = 1 (in
+    float64) gives the coefficients every program writes it with.
 
     Raises:
-        ValueError: ``c_max`` leaves the box of controls the model was trained on.
+        ValueError: ``+-c_max`` leaves the box of controls the model was trained on.
     """
-    lo, hi = (t.double().numpy() for t in (model.u_low, model.u_high))
-    if c_max > np.min(np.abs(np.r_[lo, hi])) + 1e-9:
-        raise ValueError(f"c_max {c_max} leaves the model's training box [{lo}, {hi}]")
-    return 2 / (hi - lo), -(hi + lo) / (hi - lo)
+    low, high = model.u_bounds
+    n_u = low.shape[0]
+    check_bounds("the force bound +-c_max", np.array([[-c_max] * n_u, [c_max] * n_u]),
+                 low, high, context=" (the model's training box)")
+    with torch.no_grad():
+        zero = torch.zeros(n_u, dtype=torch.float64)
+        offset = model.normalize_u(zero)
+        scale = model.normalize_u(zero + 1) - offset
+    return scale.numpy(), offset.numpy()
 
 
 def output_map(model: LiftedModel, velocity: str) -> tuple[np.ndarray, np.ndarray]:

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ekm_lite.mpc.base import Controller, SolveError, casadi
-from ekm_lite.systems.double_well import DoubleWell, euler_substep
+from ekm_lite.mpc._controller import Controller, SolveError, casadi
+from ekm_lite.systems.double_well import DoubleWell, _euler_substep
 
 
 class NonlinearMPC(Controller):
@@ -46,7 +46,7 @@ class NonlinearMPC(Controller):
         for k in range(N):
             x, v = X[0, k], X[1, k]
             for _ in range(well.substeps):
-                x, v = euler_substep(x, v, U[0, k], h, decay)
+                x, v = _euler_substep(x, v, U[0, k], h, decay)
             gaps.append(ca.vertcat(x, v) - X[:, k + 1])  # multiple shooting: the exact map
         P, base, _ = self.cost.residual_map(N)  # outputs: the true (x, v) at steps 1..N
         r = ca.mtimes(ca.sparsify(ca.DM(P)), ca.vec(X[:, 1:])) + base
