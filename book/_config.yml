@@ -73,3 +73,5 @@ sphinx:
     # in signatures stay unlinked. Everything of ekm_lite's own must resolve (-n).
     nitpick_ignore_regex:
       - [py:class, "(numpy|np|torch|pathlib|collections\\.abc|matplotlib|ipywidgets)\\..*"]
+      # private types in public signatures stay unlinked (the API page documents the public ones)
+      - [py:class, "ekm_lite(\\.\\w+)*\\._\\w+(\\.\\w+)*"]

@@ -1,6 +1,6 @@
 """ekm_lite: a small PyTorch library that rebuilds *Extended Koopman Models* (Spanbauer & Hunter).
 
-The public surface is what the package ``__all__`` lists name (``book/api.md`` documents each):
+The public surface is what the package ``__all__`` lists name (``book/api.md`` documents each)::
 
     systems:    DoubleWell, Quadruped; their trajectories as a TrajectorySet.
     models:     make_model and the three model classes with their configs (ekm_lite.models).

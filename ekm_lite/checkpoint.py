@@ -68,7 +68,7 @@ def load_checkpoint(path: str | Path) -> tuple[LiftedModel, dict]:
     """The model a training checkpoint holds (eval mode, CPU, float32) and the stored dict.
 
     Args:
-        path: a checkpoint written by :func:`ekm_lite.train.train`.
+        path: a checkpoint written by :func:`ekm_lite.train`.
 
     Returns:
         ``(model, state)``: ``state["step"]``, ``state["train_config"]``, ``state["log"]``
@@ -139,7 +139,7 @@ def _load_init(model: LiftedModel, init: str | Path, data, seed: int) -> dict:
 
     A checkpoint of the same Extended model with the paper's autoencoder map may start a model
     with the "bounded_cubic" map: the map is swapped first
-    (:func:`ekm_lite.models.bounding.bound_control_map`, its scale read on 200,000 lifted
+    (``ekm_lite.models.bounding._bound_control_map``, its scale read on 200,000 lifted
     training histories), and the swap is recorded under "bounded_map".
 
     Raises:

@@ -30,7 +30,7 @@ _Simulator = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 @dataclass(frozen=True)
 class Diagnosis:
-    """The three measurements of :func:`diagnose` for one predictor.
+    """The three measurements of :func:`ekm_lite.diagnose` for one predictor.
 
     Attributes:
         error_q25, error_median, error_q75: (n,) quartiles over the windows of the largest
@@ -134,10 +134,12 @@ def diagnose(predictor, windows: Windows, eps: Iterable[float] = (0.1, 0.2),
         predictor: anything with ``predict`` and ``history`` (the project's convention).
         windows: held-out double-well windows (:func:`ekm_lite.heldout_windows`).
         eps: the horizon tolerances.
-        system: the :class:`~ekm_lite.DoubleWell` the windows came from (default: the paper's).
+        system: the :class:`~ekm_lite.systems.DoubleWell` the windows came from (default:
+            the paper's).
 
     Returns:
-        The three measurements: the true (x, v) at time T is recovered exactly from each
+        A :class:`~ekm_lite.diagnose.Diagnosis` of the three measurements; the true (x, v) at
+        time T is recovered exactly from each
         window's history, and the true simulator is run from the (x, v) the lift reads off.
 
     Example:

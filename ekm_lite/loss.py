@@ -5,7 +5,7 @@ The loss is an L2 penalty on the head of the lifted state over an n-step open-lo
 and its out-of-bounds penalty. An optional latent consistency term (Lusch, Kutz & Brunton
 2018) ties every rolled-out lifted state z_k to the lift of the true history that ends at step
 k, so that rollouts stay where the lift puts them. Each term is returned on its own;
-:func:`ekm_lite.train.train` weights and sums them.
+:func:`ekm_lite.train` weights and sums them.
 
 Example:
     >>> import torch

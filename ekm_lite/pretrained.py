@@ -90,8 +90,8 @@ def load_pretrained(system: str, kind: str) -> LiftedModel:
 
     Args:
         system: "double_well", "double_well_control" (the control models of chapter 7) or
-            "quadruped" (chapter 6); :func:`available` lists what ships.
-        kind: "koopman", "convex" or "extended", or a variant (:data:`_LABELS`).
+            "quadruped" (chapter 6); a wrong name lists what ships.
+        kind: "koopman", "convex" or "extended", or a variant ("extended_autoencoder").
 
     Returns:
         The model; ``model.card`` is its JSON card (the command that trained it, its configs

@@ -1,6 +1,6 @@
 """Multi-step training with the paper's curriculum: :class:`TrainConfig` and one flat loop.
 
-Adam with a cosine learning-rate decay on the terms of :func:`ekm_lite.loss.multistep_loss`,
+Adam with a cosine learning-rate decay on the terms of :func:`ekm_lite.multistep_loss`,
 the rollout length raised over the run (the paper: 10 -> 25). Seeded; CPU by default
 (``device="auto"`` takes a GPU where torch sees one). Checkpoints are atomic and a run resumes
 from its checkpoint (:mod:`ekm_lite.checkpoint`). A step whose loss or gradient is not finite
@@ -120,7 +120,7 @@ class TrainConfig:
         return self.lr * (self.lr_final + (1 - self.lr_final) * cosine)
 
     def weight(self, term: str) -> float:
-        """The weight of one term of :func:`~ekm_lite.loss.multistep_loss` in the objective."""
+        """The weight of one term of :func:`~ekm_lite.multistep_loss` in the objective."""
         return {"head": 1.0, "cycle_u": self.cycle_weight, "cycle_v": self.cycle_weight,
                 "bounds": self.bounds_weight, "consistency": self.consistency_weight}[term]
 
@@ -133,7 +133,7 @@ class TrainConfig:
 
 @dataclass
 class TrainResult:
-    """What :func:`train` returns."""
+    """What :func:`ekm_lite.train` returns."""
 
     model: LiftedModel
     log: list[dict] = field(default_factory=list)
@@ -202,7 +202,7 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
             and at the end; its numbers, with the step and the wall time so far, form the
             learning curve. Its time is left off the training clock.
         init: a checkpoint of a converged run to start from (fine-tuning): its weights, not
-            its optimizer or schedule (:func:`ekm_lite.checkpoint.load_init`).
+            its optimizer or schedule (``ekm_lite.checkpoint._load_init``).
 
     Example:
         >>> from ekm_lite.systems import DoubleWell

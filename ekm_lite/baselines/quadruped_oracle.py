@@ -9,11 +9,10 @@ learned model against these rows. With delta = 0 the restart is the run itself, 
 With ``every_step`` the joints are knocked off by delta again before every predicted step: a
 predictor with perfect physics that makes a state error at each step, as a learned model does.
 
-The machinery: :meth:`OracleQuadruped.ceiling_windows` simulates held-out windows laid out as
-``ekm_lite.evaluate.heldout_windows("quadruped")`` lays out its own and saves PyBullet's state
-(a ``.bullet`` file) at each window's last observation; :func:`_restart` runs controls from
-such a state. Both are two hooks into the simulator's one session loop.
-"""
+The machinery: :meth:`~ekm_lite.baselines.OracleQuadruped.ceiling_windows` simulates held-out
+windows laid out as ``ekm_lite.evaluate.heldout_windows("quadruped")`` lays out its own and saves
+PyBullet's state (a ``.bullet`` file) at each window's last observation; :func:`_restart` runs
+controls from such a state. Both are two hooks into the simulator's one session loop. """
 
 from __future__ import annotations
 
@@ -40,8 +39,8 @@ from ekm_lite.systems.quadruped_data import _chain_seeds
 class SavedWindows(Windows):
     """Held-out windows with the simulator's state saved at each window's last observation.
 
-    Made by :meth:`OracleQuadruped.ceiling_windows`; the oracle restarts the simulator from
-    these states.
+    Made by :meth:`~ekm_lite.baselines.OracleQuadruped.ceiling_windows`; the oracle restarts the
+    simulator from these states.
 
     Attributes:
         states: B ``.bullet`` files as bytes, the state right after observing y_T.

@@ -23,12 +23,12 @@ class ExtendedConfig(ConvexConfig):
         map_width, map_depth: encoder and decoder of the control map (the paper: 512, 2).
         bound_decoder: also keep h_z^{-1} of the v-box inside the control box (h_z a bijection
             of the box onto itself); False lets the image of the controls shift with z (see
-            :mod:`ekm_lite.nets.control_map`). Used by the "autoencoder" map only.
+            ``ekm_lite.nets.control_map``). Used by the "autoencoder" map only.
         control_map: "autoencoder" (the paper's: encoder and decoder trained to be inverse
-            and in range) or "bounded_cubic" (:mod:`ekm_lite.nets.cubic_map`: exactly
+            and in range) or "bounded_cubic" (:class:`~ekm_lite.nets.CubicBoundedMap`: exactly
             invertible and inside the box by construction, cubic in each control and read off
             an encoder network, so a trained autoencoder model keeps its encoder:
-            :mod:`ekm_lite.models.bounding`).
+            ``ekm_lite.models.bounding``).
     """
 
     map_width: int = 512

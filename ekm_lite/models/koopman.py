@@ -12,7 +12,7 @@ from ekm_lite.models.base import LiftedModel, ModelConfig
 
 @dataclass
 class KoopmanConfig(ModelConfig):
-    """Sizes of :class:`KoopmanModel` (see :class:`ModelConfig`)."""
+    """Sizes of :class:`KoopmanModel` (see :class:`~ekm_lite.models.base.ModelConfig`)."""
 
     @classmethod
     def paper(cls, **kw) -> KoopmanConfig:

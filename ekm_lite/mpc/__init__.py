@@ -1,9 +1,9 @@
 """Model predictive control of the double well with every model class.
 
 One interface for every controller: ``make_controller(kind, target, c_max)`` returns a
-:class:`Controller`, a callable that reads past positions (T + 1, 1) and forces (T, 1) and
-returns the next force, a float in [-c_max, c_max]; :func:`run_closed_loop` runs it on the
-true double well for one of the :data:`TASKS`.
+:class:`~ekm_lite.mpc._controller.Controller`, a callable that reads past positions (T + 1, 1) and
+forces (T, 1) and returns the next force, a float in [-c_max, c_max]; :func:`run_closed_loop` runs
+it on the true double well for one of the :data:`TASKS`.
 
     >>> from ekm_lite.mpc import TASKS, make_controller, run_closed_loop
     >>> ctrl = make_controller("nmpc", target=1.0, c_max=1.0)
@@ -26,7 +26,8 @@ import importlib
 from typing import TYPE_CHECKING
 
 from ekm_lite.mpc._controller import Controller
-from ekm_lite.mpc._tasks import TASKS, run_closed_loop
+from ekm_lite.mpc._tasks import TASKS as _TASKS
+from ekm_lite.mpc._tasks import run_closed_loop
 
 if TYPE_CHECKING:
     from ekm_lite.models.base import LiftedModel
@@ -106,5 +107,9 @@ def make_controller(kind: str, target: float = 1.0, c_max: float = 1.0,
         raise ValueError(f"a {kind!r} controller needs a {kind!r} model, got {model.kind!r}")
     return controller(model, target, c_max, **options)
 
+
+#: The closed-loop tasks by name (a dict of ``Task``): A (well to well) and B (hilltop), at the
+#: force bounds 1 (``"A"``, ``"B"``), 5 (``"A5"``, ``"B5"``) and 0.5 (``"A05"``).
+TASKS = _TASKS
 
 __all__ = ["TASKS", "make_controller", "run_closed_loop"]

@@ -7,7 +7,7 @@ checks, the thread limit, the state estimate (:meth:`~ekm_lite.mpc.Controller.st
 model's lift for a learned controller), the previous solution shifted by one step as the next
 warm start, the plan, and the fallback to the previous plan when a solve fails. A controller
 file holds only its own program: :meth:`~ekm_lite.mpc.Controller.optimize` maps a state to a
-plan, or raises :class:`SolveError`. The cost it plans with is ``Controller.cost``, the
+plan, or raises ``SolveError``. The cost it plans with is ``Controller.cost``, the
 tracking cost (``ekm_lite.mpc._tracking``) with the controlled system's timestep.
 """
 
@@ -135,7 +135,7 @@ class Controller:
         """The next force from checked (T + 1, 1) positions and (T, 1) forces; sets ``status``.
 
         Estimates the state, optimizes a plan from it and returns the plan's first force; if
-        :meth:`optimize` raises :class:`SolveError`, returns the previous plan's next force.
+        :meth:`optimize` raises ``SolveError``, returns the previous plan's next force.
         """
         state = self.state(y_hist, u_hist)
         try:
@@ -156,7 +156,7 @@ class Controller:
 
         A plan may carry a ``status`` (default "solved") that says how it was reached.
         Subclasses store what the next step should start from with
-        :meth:`~ekm_lite.mpc.Controller.keep`.
+        :meth:`keep`.
 
         Raises:
             SolveError: no usable plan.

@@ -54,7 +54,7 @@ class Task:
 
     @property
     def cost(self) -> TrackingCost:
-        """The closed-loop cost J: ``cost.stage(states[1:], forces)`` is the cost of each step
+        """The closed-loop cost J. ``cost.stage(states[1:], forces)`` is the cost of each step
         k = 0..N-1, ``r_u u_k^2`` plus the state cost at k + 1, for true states (N + 1, 2)
         [x, v] from the start; ``cost.q_x``, ``cost.q_v``, ``cost.r_u`` are its weights."""
         return TrackingCost(self.target)

@@ -15,7 +15,7 @@ e(z, u) = gain (u + f(z, u)), f a residual network of (z, u) as in the paper's m
 controls (every coordinate at once): u = -1, 0, 1/2 and 1. The ends give c and r, the middle a,
 u = 1/2 gives b; then each is clipped into the valid set. So the map is the cubic through four
 values of an encoder, made valid. That is what lets a trained autoencoder model keep its
-encoder: :func:`ekm_lite.models.bounding.bound_control_map` with ``kind="bounded_cubic"`` copies
+encoder: ``ekm-lite train --set control_map=bounded_cubic --init CHECKPOINT`` copies
 it into f (gain 1 / S, S its reach), and the map changes only by the encoder's departure from
 a cubic in u (at most 1.6e-4 of the bound for the first double-well chain's model), with no fit.
 """

@@ -271,7 +271,7 @@ class Quadruped:
                           ) -> Trajectory:
         """Uniformly random controls in [-1, 1], each held for one 0.075 s step.
 
-        ``seed`` seeds the burn-in's controls and then the run's (:meth:`_random_controls`);
+        ``seed`` seeds the burn-in's controls and then the run's (``_random_controls``);
         the training data's chains are these runs, seeded by children of a ``SeedSequence``.
         """
         burn, u = self._random_controls(n_steps, seed)
