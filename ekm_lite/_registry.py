@@ -30,7 +30,6 @@ class System:
     windows: Callable[[], Windows]  # the held-out windows of its cards
     eps: tuple[float, ...]  # horizon tolerances, in the units of the outputs
     head: tuple[str, ...]  # default supervised head
-    mirror: Callable[[TrajectorySet], TrajectorySet] | None = None  # data + mirror images
 
 
 def _double_well(n_steps: int, workers: int, n_chains: int) -> TrajectorySet:
@@ -56,22 +55,14 @@ def _quadruped(n_steps: int, workers: int, n_chains: int) -> TrajectorySet:
                                               workers=workers))
 
 
-def _mirrored(data: TrajectorySet) -> TrajectorySet:
-    from ekm_lite.systems.quadruped_data import _mirrored_chains
+def _windows(system: str) -> Callable[[], Windows]:
+    """The held-out windows of ``system``'s cards, made on call."""
+    def windows() -> Windows:
+        from ekm_lite.evaluate import heldout_windows
 
-    return _mirrored_chains(data)
+        return heldout_windows(system)
 
-
-def _double_well_windows() -> Windows:
-    from ekm_lite.evaluate import heldout_windows
-
-    return heldout_windows("double_well")
-
-
-def _quadruped_windows() -> Windows:
-    from ekm_lite.evaluate import heldout_windows
-
-    return heldout_windows("quadruped")
+    return windows
 
 
 def _quadruped_head() -> tuple[str, ...]:
@@ -81,12 +72,12 @@ def _quadruped_head() -> tuple[str, ...]:
 
 
 SYSTEMS = {
-    "double-well": System("double_well", _double_well, _double_well_windows, (0.1, 0.2),
+    "double-well": System("double_well", _double_well, _windows("double_well"), (0.1, 0.2),
                           ("x", "v")),
     "double-well-control": System("double_well_control", _double_well_control,
-                                  _double_well_windows, (0.1, 0.2), ("x", "v")),
-    "quadruped": System("quadruped", _quadruped, _quadruped_windows, (0.01, 0.02),
-                        _quadruped_head(), _mirrored),
+                                  _windows("double_well"), (0.1, 0.2), ("x", "v")),
+    "quadruped": System("quadruped", _quadruped, _windows("quadruped"), (0.01, 0.02),
+                        _quadruped_head()),
 }
 
 

@@ -3,9 +3,8 @@
 A checkpoint is one ``torch.save``'d dict: the model's kind and config, its weights, the
 optimizer and sampler state, the step, the training config, the log, JSON-able ``extra``
 (the command, the learning curve, the stage a fine-tune started from) and the wall time.
-Every read of a checkpoint goes through :func:`load_checkpoint`'s reader, which also accepts
-the checkpoints written before the training options of the tuning record were retired (their
-fields at their defaults are dropped; weights averaged by such a run are the ones delivered).
+Every read goes through one reader, which also accepts checkpoints of earlier versions whose
+retired training options are at their defaults (:data:`_RETIRED`).
 
 Example:
     >>> import tempfile, torch
@@ -31,8 +30,8 @@ import torch
 from ekm_lite.data import _atomic_write, _cache_dir
 from ekm_lite.models import LiftedModel, _model_from_state
 
-#: Training options of the tuning record that no shipped model used, and their defaults: a
-#: checkpoint that stored them at these values loads; another one needs the commit that wrote it.
+#: Retired training options and their defaults: a checkpoint that stored them at these values
+#: loads (the weights averaged by such a run are the ones delivered).
 _RETIRED = {"warmup_steps": 0, "polish_steps": 0, "polish_weight": 100.0, "head_discount": 1.0,
             "average_decay": 0.0}
 _KEYS = ("kind", "model_config", "train_config", "model", "step", "extra")

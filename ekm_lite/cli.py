@@ -139,12 +139,8 @@ def _cmd_train(args) -> None:
         raise _BadFlag(f"--set {name}: {what}" if " " not in name else f"--set: {error}") \
             from None
     _check_data_flags(args)
-    if args.mirror and system.mirror is None:
-        raise _BadFlag(f"--mirror: the {args.system} has no mirror symmetry in ekm_lite")
     torch.set_num_threads(cfg.threads or torch.get_num_threads())  # the card's measurement too
     data = system.data(args.data_steps, args.workers, args.data_chains)
-    if args.mirror:
-        data = system.mirror(data)
     torch.manual_seed(cfg.seed)  # the initialization; train() seeds the sampling
     model = make_model(args.model, args.config, n_y=data.y.shape[-1], n_u=data.u.shape[-1],
                        head=head, **overrides)
@@ -224,8 +220,6 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--init", default=None, metavar="CHECKPOINT",
                    help="start from the weights of this checkpoint (fine-tuning)")
     _data_flags(t)
-    t.add_argument("--mirror", action="store_true",
-                   help="train on the data and their left-right mirror images (quadruped)")
     t.add_argument("--checkpoint-dir", default=None,
                    help="where resumable checkpoints go (default: <cache>/checkpoints)")
     t.add_argument("--export", action="store_true", help="store weights and card in the package")

@@ -16,16 +16,13 @@ tell them apart:
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
 
 from ekm_lite.data import Windows
 from ekm_lite.metrics import _horizon_stats, valid_horizon
-
-# the true system from head values at time T: (B, n_head), u_future (B, n, n_u) -> (B, n, n_out)
-_Simulator = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 @dataclass(frozen=True)
@@ -39,7 +36,7 @@ class Diagnosis:
             a predictor without a lift).
         horizon: eps -> horizon statistics of the predictor itself.
         simulator_horizon: eps -> horizon statistics of the true simulator started from the
-            lifted state (empty without a simulator or a lift).
+            lifted state (empty for a predictor without a lift).
     """
 
     error_q25: np.ndarray
@@ -85,47 +82,6 @@ def _lifted_head(predictor, y_hist: np.ndarray, u_hist: np.ndarray
     return None
 
 
-def _diagnose(predictor, windows: Windows, true_head0: np.ndarray,
-              head_names: Iterable[str], simulate: _Simulator | None = None,
-              eps: Iterable[float] = (0.1, 0.2)) -> Diagnosis:
-    """Error by step, the lift's step-0 error and the simulator's horizon from the lift.
-
-    Args:
-        predictor: anything with ``predict`` and ``history`` (the project's convention).
-        windows: held-out windows (their head holds the true outputs first).
-        true_head0: (B, n_head) the true head quantities at time T of each window.
-        head_names: the names of ``true_head0``'s columns.
-        simulate: the true system run from head values at time T under ``u_future``, giving
-            the outputs at the n later steps; None skips the simulator's horizon.
-        eps: the horizon tolerances.
-
-    """
-    eps = tuple(eps)
-    prediction = windows.predict(predictor)  # (B, n, n_out)
-    truth = windows.head[..., : prediction.shape[-1]]
-    error = np.abs(prediction - truth).max(-1)  # (B, n)
-    error = np.where(np.isfinite(error), error, np.inf)
-    q25, median, q75 = np.percentile(error, [25, 50, 75], axis=0)
-    names = tuple(head_names)
-    lift_error, simulator_horizon = {}, {}
-    read = _lifted_head(predictor, windows.y_hist, windows.u_hist)
-    if read is not None:
-        lifted_names, lifted = read
-        start = np.array(true_head0, np.float64)
-        for j, name in enumerate(lifted_names):
-            if name in names:
-                e = np.abs(lifted[:, j] - start[:, names.index(name)])
-                lift_error[name] = {"median": float(np.median(e)),
-                                    "p90": float(np.percentile(e, 90))}
-                start[:, names.index(name)] = lifted[:, j]
-        if simulate is not None and all(n in lifted_names for n in names):
-            rerun = simulate(start, windows.u_future)
-            simulator_horizon = {e: _horizon_stats(valid_horizon(rerun, truth, e)) for e in eps}
-    return Diagnosis(q25, median, q75, lift_error,
-                     {e: _horizon_stats(valid_horizon(prediction, truth, e)) for e in eps},
-                     simulator_horizon)
-
-
 def diagnose(predictor, windows: Windows, eps: Iterable[float] = (0.1, 0.2),
              system=None) -> Diagnosis:
     """What limits a double-well predictor: its lift or its dynamics (see the module doc).
@@ -139,8 +95,8 @@ def diagnose(predictor, windows: Windows, eps: Iterable[float] = (0.1, 0.2),
 
     Returns:
         A :class:`~ekm_lite.diagnose.Diagnosis` of the three measurements; the true (x, v) at
-        time T is recovered exactly from each
-        window's history, and the true simulator is run from the (x, v) the lift reads off.
+        time T is recovered exactly from each window's history, and the true simulator is run
+        from the (x, v) the lift reads off.
 
     Example:
         >>> from ekm_lite.baselines import OracleDoubleWell
@@ -153,6 +109,27 @@ def diagnose(predictor, windows: Windows, eps: Iterable[float] = (0.1, 0.2),
     from ekm_lite.systems.double_well import DoubleWell
 
     system = DoubleWell() if system is None else system
+    eps, names = tuple(eps), ("x", "v")
     true_state = system.recover_state(windows.y_hist, windows.u_hist)  # (B, 2): x_T, v_T
-    simulate = lambda state, u: system.simulate(state, u)[:, 1:, :1]  # noqa: E731
-    return _diagnose(predictor, windows, true_state, ("x", "v"), simulate, eps)
+    prediction = windows.predict(predictor)  # (B, n, n_out)
+    truth = windows.head[..., : prediction.shape[-1]]
+    error = np.abs(prediction - truth).max(-1)  # (B, n)
+    error = np.where(np.isfinite(error), error, np.inf)
+    q25, median, q75 = np.percentile(error, [25, 50, 75], axis=0)
+    lift_error, simulator_horizon = {}, {}
+    read = _lifted_head(predictor, windows.y_hist, windows.u_hist)
+    if read is not None:
+        lifted_names, lifted = read
+        start = np.array(true_state, np.float64)  # (B, 2), the lift's read-out put in below
+        for j, name in enumerate(lifted_names):
+            if name in names:
+                e = np.abs(lifted[:, j] - start[:, names.index(name)])
+                lift_error[name] = {"median": float(np.median(e)),
+                                    "p90": float(np.percentile(e, 90))}
+                start[:, names.index(name)] = lifted[:, j]
+        if all(n in lifted_names for n in names):
+            rerun = system.simulate(start, windows.u_future)[:, 1:, :1]  # (B, n, 1)
+            simulator_horizon = {e: _horizon_stats(valid_horizon(rerun, truth, e)) for e in eps}
+    return Diagnosis(q25, median, q75, lift_error,
+                     {e: _horizon_stats(valid_horizon(prediction, truth, e)) for e in eps},
+                     simulator_horizon)

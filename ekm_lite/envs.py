@@ -24,7 +24,7 @@ from gymnasium import spaces
 
 from ekm_lite._checks import as_float_array, check_bounds
 from ekm_lite.systems.double_well import DoubleWell
-from ekm_lite.systems.quadruped import Quadruped
+from ekm_lite.systems.quadruped import Quadruped, _render
 
 #: The Gymnasium ids the two environments are registered under.
 __all__ = ["DOUBLE_WELL_ID", "QUADRUPED_ID", "DoubleWellEnv", "QuadrupedEnv"]
@@ -164,23 +164,15 @@ class DoubleWellEnv(gymnasium.Env):
 class QuadrupedEnv(gymnasium.Env):
     """The paper's quadruped (:class:`~ekm_lite.systems.Quadruped`) in PyBullet.
 
-    The keyword arguments not listed below are the fields of ``Quadruped`` (``dt``,
-    ``substeps``, ``body_size``, ``joint_speed``, ``burn_in``, ...) and build the simulator.
-    The observation is the 35 numbers of the simulator's y (float32, names in
-    ``Quadruped.observation_names``, the COM height first); the action is the
-    12 controls in [-1, 1] (float32; each held for ``dt``, rounded to float32 as the data
-    store them). ``reset(seed=...)`` runs the seeded random burn-in of ``Quadruped.simulate``
-    (``burn_in`` steps of uniform random controls; ``options={"burn_in": n}`` for n steps
-    instead, 0: the robot as dropped, standing), so that an episode starts where a simulated
-    trajectory starts; ``options={"history": T}`` also returns the burn-in's last T + 1
-    observations and T controls (``info["y_hist"]``, ``info["u_hist"]``), a controller's first
-    history. ``info["com"]`` is the whole-body COM height in m and ``info["tipped"]`` whether
-    the body is upside down (its up axis below the horizon).
-
-    The reward is ``-(com - target_height)^2`` (m^2) after each step; an episode terminates
-    when the robot tips over and is truncated after ``max_steps`` steps. The env holds one
-    PyBullet client, connected on the first ``reset`` and rebuilt in place on later ones;
-    ``close()`` disconnects it.
+    The observation is the simulator's 35 numbers y (float32, names in
+    ``Quadruped.observation_names``, the COM height first); the action is the 12 controls in
+    [-1, 1], each held for ``dt`` (rounded to float32 as the data store them). :meth:`reset`
+    runs the seeded random burn-in of ``Quadruped.simulate``, so that an episode starts where a
+    simulated trajectory starts. ``info["com"]`` is the whole-body COM height in m and
+    ``info["tipped"]`` whether the body is upside down. The reward is
+    ``-(com - target_height)^2`` (m^2) after each step; an episode terminates when the robot
+    tips over and is truncated after ``max_steps`` steps. The env holds one PyBullet client
+    (connected on the first ``reset``, rebuilt on later ones); ``close()`` disconnects it.
 
     Args:
         target_height: the COM height the reward asks for, in m (the middle of the band the
@@ -188,7 +180,7 @@ class QuadrupedEnv(gymnasium.Env):
         max_steps: steps before ``truncated`` (None: never).
         render_mode: None, or "rgb_array" (``render()`` returns a TinyRenderer image).
         frame_size: (width, height) of a rendered image.
-        **fields: the ``Quadruped`` fields.
+        **fields: the ``Quadruped`` fields (``dt``, ``joint_speed``, ``burn_in``, ...).
 
     Example:
         >>> env = QuadrupedEnv(joint_speed=4.0)
@@ -234,17 +226,8 @@ class QuadrupedEnv(gymnasium.Env):
         A fresh setup, not ``restoreState``: without ``deterministic_pairs`` a restored state
         continues differently from a new client (PyBullet's pair cache is not part of it).
         """
-        sim, client = self.system, self._client
-        client.resetSimulation()
-        if sim.deterministic_pairs:
-            client.setPhysicsEngineParameter(deterministicOverlappingPairs=1)
-        client.setGravity(0, 0, -9.81)
-        client.setTimeStep(sim.dt / sim.substeps)
-        client.loadURDF("plane.urdf")
-        self._robot = client.loadURDF(str(sim.urdf()), [0, 0, 0.45],
-                                      flags=client.URDF_USE_INERTIA_FROM_FILE)
-        for j in sim.hip_knee_joints:  # standing: hips and knees bent
-            client.resetJointState(self._robot, j, 0.8 if j % 4 == 1 else 1.6)
+        self._client.resetSimulation()
+        self._robot = self.system._setup(self._client)
 
     def _observe(self) -> tuple[np.ndarray, dict[str, Any]]:
         y, com, tipped = self.system._observe(self._client, self._robot, self._masses)
@@ -313,13 +296,7 @@ class QuadrupedEnv(gymnasium.Env):
             return None
         if self._client is None:
             raise RuntimeError("call reset() before render()")
-        client, (width, height) = self._client, self.frame_size
-        position, _ = client.getBasePositionAndOrientation(self._robot)
-        view = client.computeViewMatrixFromYawPitchRoll(position, 2.2, 45, -25, 0, 2)
-        projection = client.computeProjectionMatrixFOV(50, width / height, 0.05, 20)
-        rgba = client.getCameraImage(width, height, view, projection,
-                                     renderer=client.ER_TINY_RENDERER)[2]
-        return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[..., :3].copy()
+        return _render(self._client, self._robot, self.frame_size).copy()
 
     def close(self) -> None:
         """Disconnect the PyBullet client (safe to call more than once)."""

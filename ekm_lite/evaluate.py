@@ -26,9 +26,8 @@ def heldout_windows(system="double_well", n_windows: int | None = None,
 
     Each simulated run of the held-out data holds 20 windows of ``max_history + horizon + 1``
     observations; no observation is shared between two windows. Left out, the sizes are those
-    the system's cards are scored on: for the double well 1,000 windows of 200 steps (the
-    paper's Figure 2 shows 120), for the quadruped 400 windows of 120 steps (Figure 3; 51,600
-    simulated steps, about two minutes on two cores, cached after the first call); history 8.
+    the system's cards are scored on: for the double well 1,000 windows of 200 steps, for the
+    quadruped 400 windows of 120 steps (cached after the first call); history 8.
 
     Args:
         system: ``"double_well"``, ``"quadruped"``, or a simulator with the

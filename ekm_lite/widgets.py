@@ -2,13 +2,8 @@
 
 Nothing in the core imports this module. In a live kernel the figure follows the controls; in
 the static book the controls render with their saved state and the figure shows the first window.
-
-The figure is a PNG in an ``ipywidgets.Image``, not plots captured in an ``Output`` widget: a
-headless executor (nbclient, under nbmake and jupyter-book) mimics a captured ``Output`` by
-sending its state back to the kernel on the shell socket while it waits on that socket for the
-cell's reply, and that send can swallow the wake-up of the reply (zmq's notification is
-edge-triggered), so the build sat idle for the whole cell timeout. An Image's state flows from
-the kernel only.
+The figure is a PNG in an ``ipywidgets.Image``, not plots captured in an ``Output`` widget (a
+captured ``Output`` can hang a headless notebook executor).
 """
 
 from __future__ import annotations

@@ -86,7 +86,6 @@ def no_data(monkeypatch):
     (["--device", "gpu"], "--device: must be cpu, cuda, cuda:N or auto, got 'gpu'"),
     (["--data-steps", "0"], "--data-steps: must be >= 1, got 0"),
     (["--data-steps", "4001"], "--data-steps: 4001 must be a multiple of --data-chains (50)"),
-    (["--mirror"], "--mirror: the double-well has no mirror symmetry in ekm_lite"),
 ])
 def test_a_bad_value_ends_the_command_with_one_line_naming_the_flag(no_data, capsys, flags,
                                                                     line):

@@ -1,5 +1,5 @@
-"""The PyBullet quadruped: the URDF edit, determinism, the control modes, the data chunks, the
-mirror, and the ceiling's restarts from saved states."""
+"""The PyBullet quadruped: the URDF edit, determinism, the control modes, the data chunks, and
+the ceiling's restarts from saved states."""
 
 import json
 import subprocess
@@ -17,7 +17,6 @@ from ekm_lite.data import _WINDOWS_PER_CHAIN  # noqa: E402
 from ekm_lite.evaluate import heldout_windows  # noqa: E402
 from ekm_lite.systems import Quadruped  # noqa: E402
 from ekm_lite.systems.quadruped import _edit_urdf, _pybullet  # noqa: E402
-from ekm_lite.systems.quadruped_data import _mirror, _mirrored_chains  # noqa: E402
 
 OBSERVATIONS = Quadruped.observation_names
 ACTUATED = Quadruped.actuated_joints
@@ -91,11 +90,6 @@ def test_a_trajectory_holds_physical_values():
     # zero controls from the same seed: the same run, bit for bit
     a, b = (sim.simulate(np.zeros((10, 12)), seed=5) for _ in range(2))
     assert np.array_equal(a.y, b.y) and np.array_equal(a.com, b.com)
-    # the mirror turns a real run over and back: an involution on y and u
-    y_m, u_m = _mirror(traj.y, traj.u)
-    assert not np.array_equal(y_m, traj.y) and not np.array_equal(u_m, traj.u)
-    back_y, back_u = _mirror(y_m, u_m)
-    assert np.array_equal(back_y, traj.y) and np.array_equal(back_u, traj.u)
 
 
 def test_deterministic_by_seed_and_simulate_replays_random_trajectory():
@@ -266,61 +260,3 @@ def test_from_params_rebuilds_the_simulator_of_a_card():
     assert Quadruped.from_params(card_data) == sim  # body_size comes back as a tuple
     with pytest.raises(ValueError, match="not the parameters of a quadruped"):
         Quadruped.from_params({"system": "double_well"})
-
-
-def test_the_mirror_image_of_a_step_is_the_step_of_the_mirror_image():
-    sim = Quadruped()
-    for seed in range(4):
-        u = np.random.default_rng(seed).uniform(-1, 1, (1, 12))
-        step = sim.simulate(u, burn_in=0).y  # from the standing start as dropped: (2, 35)
-        start_m, u_m = _mirror(step[:1], u)
-        assert np.array_equal(start_m, step[:1])  # the start is its own mirror image
-        mirrored, _ = _mirror(step, u)
-        of_mirror = sim.simulate(u_m, burn_in=0).y
-        # the step itself is not symmetric: the mirror moves its sideways parts and legs
-        assert np.abs(mirrored[1, :23] - step[1, :23]).max() > 0.2
-        # its mirror image is the step of the mirrored controls: the COM height to a tenth of
-        # a millimetre (the 2 cm band: 200 times that); the heights, the up axis, the body's
-        # velocities and the joint angles to 1e-2 (PyBullet's contact solver is not exactly
-        # symmetric: the joint speeds of a landing leg can differ by more)
-        assert abs(mirrored[1, 0] - of_mirror[1, 0]) < 1e-4
-        np.testing.assert_allclose(mirrored[1, :23], of_mirror[1, :23], atol=1e-2)
-
-
-def test_mirror_is_an_involution_that_swaps_the_sides():
-    rng = np.random.default_rng(0)
-    y = rng.normal(size=(4, 3, 35)).astype(np.float32)
-    u = rng.uniform(-1, 1, (4, 2, 12)).astype(np.float32)
-    y_m, u_m = _mirror(y, u)
-    assert y_m.dtype == np.float32 and u_m.shape == u.shape
-    back_y, back_u = _mirror(y_m, u_m)
-    assert np.array_equal(back_y, y) and np.array_equal(back_u, u)
-    q = OBSERVATIONS.index
-    assert np.array_equal(y_m[..., q("com_height")], y[..., q("com_height")])
-    assert np.array_equal(y_m[..., q("up_y")], -y[..., q("up_y")])
-    assert np.array_equal(y_m[..., q("omega_y")], y[..., q("omega_y")])  # pitch rate kept
-    # front left (joints 0, 1, 2) <-> front right (8, 9, 10): abduction flips, hip keeps
-    assert np.array_equal(y_m[..., q("q8")], -y[..., q("q0")])
-    assert np.array_equal(y_m[..., q("dq9")], y[..., q("dq1")])
-    assert np.array_equal(u_m[..., ACTUATED.index(0)], -u[..., ACTUATED.index(8)])
-    with pytest.raises(ValueError, match="last dimension 12"):
-        _mirror(y, u[..., :11])
-
-
-def test_mirrored_chains_doubles_the_data_and_mirrors_the_head_by_name():
-    from ekm_lite.data import TrajectorySet
-
-    rng = np.random.default_rng(1)
-    y = rng.normal(size=(3, 5, 35)).astype(np.float32)
-    u = rng.uniform(-1, 1, (3, 4, 12)).astype(np.float32)
-    names = ("com_height", "q8", "q0", "up_y")  # any order, each with its mirror image
-    head = y[..., [OBSERVATIONS.index(n) for n in names]]
-    data = _mirrored_chains(TrajectorySet(y, u, head, names, {"system": "quadruped"}))
-    assert data.y.shape == (6, 5, 35) and data.params["mirrored"] is True
-    y_m, u_m = _mirror(y, u)
-    assert np.array_equal(data.y[3:], y_m) and np.array_equal(data.u[3:], u_m)
-    assert np.array_equal(data.head[3:], y_m[..., [OBSERVATIONS.index(n) for n in names]])
-    with pytest.raises(ValueError, match=r"mirror images \['q8'\]"):
-        _mirrored_chains(TrajectorySet(y, u, head[..., 2:3], ("q0",)))
-    with pytest.raises(ValueError, match="not observations"):
-        _mirrored_chains(TrajectorySet(y, u, head[..., :1], ("x",)))

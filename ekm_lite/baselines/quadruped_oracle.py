@@ -1,18 +1,11 @@
 """The quadruped's physical ceiling: the true simulator from the true state, joints off by delta.
 
-A model of the COM height sees observations, never PyBullet's full state (contacts, solver
-caches), and contacts amplify any error in the state it infers. Restarting the true simulator
-from a window's saved state with its joint angles off by delta, and driving it with the
-window's future controls, tells how long a horizon such precision can buy at best: read every
-learned model against these rows. With delta = 0 the restart is the run itself, bit for bit.
-
-With ``every_step`` the joints are knocked off by delta again before every predicted step: a
-predictor with perfect physics that makes a state error at each step, as a learned model does.
-
-The machinery: :meth:`~ekm_lite.baselines.OracleQuadruped.ceiling_windows` simulates held-out
-windows laid out as ``ekm_lite.evaluate.heldout_windows("quadruped")`` lays out its own and saves
-PyBullet's state (a ``.bullet`` file) at each window's last observation; :func:`_restart` runs
-controls from such a state. Both are two hooks into the simulator's one session loop. """
+Restarting the true simulator from a window's saved state with its joint angles off by delta,
+and driving it with the window's future controls, tells how long a horizon such precision can
+buy at best (delta = 0: the run itself, bit for bit). :meth:`OracleQuadruped.ceiling_windows`
+saves PyBullet's state at each held-out window's last observation; :func:`_restart` runs
+controls from such a state.
+"""
 
 from __future__ import annotations
 
@@ -66,9 +59,8 @@ class OracleQuadruped:
     Follows the ``predict(y_hist, u_hist, u_future)`` convention with history 0: a window is
     recognized by its last observation y_T, which must be one of the windows it was built with
     (any subset or order of them, as :meth:`Windows.predict <ekm_lite.data.Windows.predict>`
-    passes them).
-    Each window's signs are drawn from ``(seed, its index in windows)``, so they do not depend
-    on the batch. Cost: one simulated step per predicted step (about 400 steps/s on one core).
+    passes them). Each window's signs are drawn from ``(seed, its index in windows)``, so they
+    do not depend on the batch. Cost: one simulated step per predicted step.
 
     Args:
         windows: windows with saved states, from :meth:`ceiling_windows`.
@@ -112,12 +104,10 @@ class OracleQuadruped:
         """Held-out windows that carry the simulator state at each window's last observation.
 
         Laid out as ``heldout_windows("quadruped", ...)`` lays out its windows (the same
-        defaults: 400 windows of 120 steps, history 8, data seed 1; the first ``n_windows`` when
-        that is not a multiple of 20): chain k of 20 windows is the k-th chain of
-        ``sim.dataset(..., seed=seed)``, simulated again here, in this process, saving the state
-        after observing y_T of each window. The simulator must sort its overlapping pairs, so
-        the windows are not those of ``Quadruped()`` itself. Cost: ``n_windows * (max_history +
-        horizon + 1)`` steps plus one burn-in per chain (about 400 steps/s on one core).
+        defaults; the first ``n_windows`` when that is not a multiple of 20): chain k of 20
+        windows is the k-th chain of ``sim.dataset(..., seed=seed)``, simulated again here. The
+        simulator must sort its overlapping pairs, so the windows are not those of
+        ``Quadruped()`` itself.
 
         Args:
             sim: the simulator (default ``Quadruped(deterministic_pairs=True)``).
@@ -204,11 +194,9 @@ class OracleQuadruped:
 def _restart(sim: Quadruped, state: bytes, controls, joint_offsets=None) -> Trajectory:
     """Run controls (n_steps, 12) from a saved state, its 12 joint angles shifted.
 
-    PyBullet restores the state from a ``.bullet`` file (``saveBullet`` and
-    ``restoreState(fileName=...)``, through a temporary file) into a fresh client of ``sim``
-    (an in-memory ``saveState`` lives only as long as its client). With no offsets and
-    ``deterministic_pairs`` on, every observation after the first is bit for bit the run that
-    saved the state; with it off, they can part from the first step.
+    The state is restored into a fresh client of ``sim`` through a temporary file. With no
+    offsets and ``deterministic_pairs`` on, every observation after the first is bit for bit
+    the run that saved the state.
 
     Args:
         state: the bytes of a ``.bullet`` file saved by ``sim``, for example
@@ -222,9 +210,7 @@ def _restart(sim: Quadruped, state: bytes, controls, joint_offsets=None) -> Traj
 
     Returns:
         A :class:`~ekm_lite.systems.quadruped.Trajectory` of n_steps + 1 states, the restored
-        one first. Its first COM height is of the restored links; after a step, PyBullet
-        reports the links where its last physics substep found them (1/240 s earlier), as in
-        every straight run.
+        one first.
 
     Raises:
         ValueError: bad controls or offsets, or bytes PyBullet cannot restore.

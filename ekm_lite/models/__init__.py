@@ -39,11 +39,8 @@ def make_model(kind: str, config: str | ModelConfig = "small", **overrides) -> L
 
 
 def _model_from_state(kind: str, model_config: dict, state: dict | None = None) -> LiftedModel:
-    """The model a checkpoint or a card describes, with its weights.
-
-    The one step from stored numbers to a model: training checkpoints
-    (:func:`ekm_lite.train.build_from_checkpoint`) and shipped weights
-    (:func:`ekm_lite.pretrained.load_file`) both go through it.
+    """The model a checkpoint or a card describes, with its weights (the one step from stored
+    numbers to a model, for training checkpoints and shipped weights alike).
 
     Args:
         kind: "koopman", "convex" or "extended".

@@ -34,8 +34,7 @@ class ModelConfig:
             double well's x is its y). Their lifted coordinates are the normalized last
             observation, exactly, and the lifting network adds only the other coordinates
             (0: the network lifts every coordinate, as in the paper). With ``observed_head ==
-            n_z`` there is no lifting network: z is the normalized last observation itself
-            (a model of the observations, no lift; ``benchmarks/quadruped_reference.py``).
+            n_z`` there is no lifting network: z is the normalized last observation itself.
     """
 
     n_y: int = 1

@@ -12,8 +12,7 @@ keeps such a model's lift and dynamics and swaps its map for a
    linear change of variables);
 3. the old encoder is copied into the new map's, with gain 1 / S, so the new map is the cubic
    in u through the old map's values at u = -1, 0, 1/2 and 1. Nothing is fitted; the map
-   changes only by the old encoder's departure from a cubic (the shipped double-well model is
-   such a swap: 107 -> 106 steps median horizon on the 1,000 held-out windows).
+   changes only by the old encoder's departure from a cubic.
 
 Bounds and invertibility then hold for every z. ``ekm-lite train ... --set
 control_map=bounded_cubic --init CHECKPOINT``, where the checkpoint holds the autoencoder

@@ -39,21 +39,14 @@ def cvxpy():
 
 @functools.cache
 def _threadpools():
-    """threadpoolctl's view of the loaded BLAS / OpenMP libraries (a scan takes about 5 ms).
-
-    Cached between solves; every new controller clears it, so libraries its construction loaded
-    (scipy's BLAS, say) are limited too.
-    """
+    """threadpoolctl's view of the loaded BLAS / OpenMP libraries, cached between solves (every
+    new controller clears it, so libraries its construction loaded are limited too)."""
     return optional_import("threadpoolctl", "mpc").ThreadpoolController()
 
 
 @contextlib.contextmanager
 def limit_threads(n: int = 1):
-    """Run a solve on ``n`` BLAS / OpenMP / torch threads, whatever the caller set.
-
-    On a 2-core machine, multithreaded BLAS slowed small solves several times over, so every
-    controller times itself under the same limit.
-    """
+    """Run a solve on ``n`` BLAS / OpenMP / torch threads, whatever the caller set."""
     with torch_threads(n), _threadpools().limit(limits=n):
         yield
 

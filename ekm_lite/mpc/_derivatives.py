@@ -16,8 +16,7 @@ adjoint of its activations, ::
 
 because every other node is affine (Pearlmutter 1994 and the Gauss-Newton literature use the
 same decomposition). One forward pass gives y and the P_l (forward mode), one backward pass the
-adjoints, so the Jacobians and Hessians of a whole horizon come from a few batched products:
-tens of times faster here than CasADi's virtual machine or ``torch.func.hessian``.
+adjoints, so the Jacobians and Hessians of a whole horizon come from a few batched products.
 """
 
 from __future__ import annotations

@@ -3,10 +3,8 @@
 The plan is over lifted states z_1..z_N and transformed controls v_0..v_{N-1} with the
 equality z_{k+1} = g(z_k, v_k), g the trained ICNN, solved by IPOPT from the previous plan
 shifted by one step; the program and its derivatives are evaluated in numpy
-(``ekm_lite.mpc._nlp``). For the Convex Koopman model v is the normalized force;
-for the Extended Koopman model v = h_z(u), the applied force is u = h_z^{-1}(v) (the decoder),
-and the force bound becomes the nonlinear constraint ``|h_z^{-1}(v)| <= c_max``: a task's bound
-is a state-dependent set in v, narrower than the v-box the model was trained on.
+(``ekm_lite.mpc._nlp``). For the Convex Koopman model v is the normalized force; for the
+Extended Koopman model v = h_z(u) (see :class:`ExtendedMPC`).
 
 Equality with a convex function is not a convex constraint, so IPOPT finds a local optimum.
 ``ekm_lite.mpc._ccp`` solves the same problem as a sequence of convex programs and shows
@@ -107,8 +105,7 @@ class ConvexMPC(LearnedController):
         """Without a previous plan: the cheapest of a few force sequences rolled out through
         the model, under the program's own cost. The candidates are rest, a full push either
         way, and a full push that switches sign once, every 5 steps (a swing); all controls
-        move together. From rest at -1 this cut IPOPT's first solve on task A from 115 to 20
-        iterations (convex model) and from 61 to 16 (extended)."""
+        move together."""
         N, n_z, n_u = self._sizes
         patterns = [np.zeros(N), np.full(N, self.c_max), np.full(N, -self.c_max)]
         for k in range(5, N, 5):
@@ -165,8 +162,7 @@ class ExtendedMPC(ConvexMPC):
     set in v, narrower than the v-box the model was trained on). Arguments as for
     :class:`ConvexMPC`, with ``model`` an extended model
     (``load_pretrained("double_well_control", "extended")``) whose control map is the
-    paper's autoencoder, and a longer default horizon: with the shipped control model, N = 60
-    brought the slow swing A(0.5) from 1.105 to 1.005 times the best cost (N = 50: 1.264).
+    paper's autoencoder, and a default horizon of 60.
     """
 
     kind = "extended"

@@ -5,9 +5,7 @@ over the horizon is affine in the forces: Y = F(z_0) + G U, with G constant (the
 parameters) and the free response F(z_0) the only thing that changes between MPC steps. The
 program is a box-constrained convex QP whose Hessian is constant, so OSQP factors it once and
 each step only updates the linear term and warm starts; its solution is the global optimum
-*for the linear model*. (Written in cvxpy with the free response as a DPP ``Parameter``, the
-same program cost about 10 ms more per step in canonicalization; the tests keep an
-uncondensed cvxpy version as an independent check.)
+*for the linear model*.
 """
 
 from __future__ import annotations

@@ -33,8 +33,8 @@ class Task:
         c_max: the force bound.
         steps: closed-loop steps of 0.1 s.
         x0: the start position (at rest).
-        best_cost: the best open-loop cost over the whole run found offline on the true map
-            (a search from 38 starts, where iLQR and IPOPT agreed to 1e-8), for reference only.
+        best_cost: the best open-loop cost over the whole run found offline on the true map,
+            for reference only.
 
     Example:
         >>> task = Task("test", target=1.0, c_max=1.0)

@@ -16,7 +16,7 @@ of squares of residuals affine in the stacked outputs Y = (y_1, .., y_N)::
 so the QP, the numpy program handed to IPOPT, the CasADi graph of the NMPC reference and the
 cvxpy programs of the CCP all build it from the same (P, base, D):
 :meth:`TrackingCost.residual_map`. A task's closed-loop cost is this cost on the true states
-(:attr:`ekm_lite.mpc.Task.cost`); a controller plans with it (``Controller.cost``).
+(``Task.cost``); a controller plans with it (``Controller.cost``).
 """
 
 from __future__ import annotations

@@ -7,15 +7,6 @@ by u = h_z^{-1}(v). Here h and h^{-1} are an encoder and a decoder, each a 2-lay
 on (z, control), trained to be inverse to each other (two cyclic-consistency losses) and to stay
 in range (a quadratic penalty on out-of-bounds values), as in the paper. Controls and latent
 values are in normalized units: the valid box is [-1, 1]^n_u on both sides.
-
-Which values must stay in range is a design choice the paper leaves open. With
-``bound_decoder=True`` both h(u) and h^{-1}(v) are penalized outside the box, so h_z becomes a
-bijection of the box onto itself: it may bend the control but not shift it. With
-``bound_decoder=False`` only h(u) of valid controls must stay in the box; h_z^{-1}(v) may
-leave the control box, so the image of the valid controls is a state-dependent part of the
-v-box (an optimizer then constrains v to that image, as for any tighter control limit). This
-lets h_z add a state-dependent offset, the way a force adds to the double well's potential
-force.
 """
 
 from __future__ import annotations
@@ -33,6 +24,14 @@ class ControlMap(nn.Module):
     Each side is the identity plus a residual network of (z, input) whose last layer starts at
     zero, so the map starts as the identity (exactly invertible and in bounds) and learns to
     bend where the dynamics want it.
+
+    Args:
+        n_z, n_u: lifted and control dimensions.
+        width, depth: each side's residual network.
+        bound_decoder: penalize h^{-1}(v) outside the box too, so that h_z is a bijection of the
+            box onto itself (it may bend the control, not shift it). False bounds h(u) alone:
+            the image of the valid controls is then a state-dependent part of the v-box, and
+            h_z may add a state-dependent offset, as a force adds to the potential's.
 
     Example:
         >>> h = ControlMap(n_z=4, n_u=1, width=16)

@@ -16,8 +16,7 @@ controls (every coordinate at once): u = -1, 0, 1/2 and 1. The ends give c and r
 u = 1/2 gives b; then each is clipped into the valid set. So the map is the cubic through four
 values of an encoder, made valid. That is what lets a trained autoencoder model keep its
 encoder: ``ekm-lite train --set control_map=bounded_cubic --init CHECKPOINT`` copies
-it into f (gain 1 / S, S its reach), and the map changes only by the encoder's departure from
-a cubic in u (at most 1.6e-4 of the bound for the first double-well chain's model), with no fit.
+it into f (gain 1 / S, S its reach), with no fit.
 """
 
 from __future__ import annotations

@@ -230,7 +230,8 @@ class DoubleWell:
             n_chains: independent chains.
             seed: seed of the numpy generator (training uses 0; held-out data other seeds).
             burn_in: steps simulated and discarded at the start of every chain.
-            cache: load from / store to the on-disk cache (see ``ekm_lite.data.cache_dir``).
+            cache: load from / store to the on-disk cache (``$EKM_LITE_CACHE`` or
+                ``~/.cache/ekm_lite``).
             progress: show a progress bar while simulating.
 
         Returns:
@@ -263,10 +264,10 @@ class DoubleWell:
 class _RestStarts:
     """Low-amplitude forcing from rest: the states a controller of the double well visits.
 
-    The paper's data (``|u| <= 5`` after a burn-in) almost never holds still: its median speed is
-    about 1.4. Every chain here starts at rest at a uniformly random position in
-    [-x_range, x_range], without burn-in, under forces uniform in [-u_max, u_max]. Mixed into
-    the paper's data (:func:`_control_dataset`), it trains models for MPC; its held-out windows
+    The paper's data (``|u| <= 5`` after a burn-in) almost never holds still. Every chain here
+    starts at rest at a uniformly random position in [-x_range, x_range], without burn-in,
+    under forces uniform in [-u_max, u_max]. Mixed into the paper's data
+    (:func:`_control_dataset`), it trains models for MPC; its held-out windows
     (``evaluate.heldout_windows(system=_RestStarts())``) score predictions from rest.
 
     Attributes:
@@ -302,7 +303,7 @@ class _RestStarts:
 
 def _control_dataset(n_steps: int = 500_000, seed: int = 0, rest_share: float = 0.5,
                     rest_chain: int = 500, cache: bool = True) -> TrajectorySet:
-    """Training data for control models: the paper's data mixed with :class:`.RestStarts`.
+    """Training data for control models: the paper's data mixed with :class:`_RestStarts`.
 
     Args:
         n_steps: total steps.

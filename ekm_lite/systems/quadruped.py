@@ -5,11 +5,10 @@ model, modified to widen the base so that uniformly random controls never leave 
 back; a rotary actuator under velocity control at each hip and knee, one under position
 control for the abduction of each leg; timesteps of 0.075 s simulated more finely.
 
-The URDF comes from ``pybullet_data`` (shipped with the pybullet wheel) and is edited at run
-time: each edit must match the stock file exactly once, and the result is written to the
-cache directory. PyBullet is imported lazily, so ``import ekm_lite`` does not print its banner.
-The training data (a process pool, chunks, the mirror) are in :mod:`.quadruped_data`; the
-restart from saved states (the ceiling) is in :mod:`ekm_lite.baselines.quadruped_oracle`.
+The URDF comes from ``pybullet_data`` and is edited at run time (each edit must match the
+stock file exactly once). PyBullet is imported lazily, so ``import ekm_lite`` prints no banner.
+The training data are made in :mod:`.quadruped_data`, the restart from saved states (the
+ceiling) in :mod:`ekm_lite.baselines.quadruped_oracle`.
 """
 
 from __future__ import annotations
@@ -35,11 +34,7 @@ from ekm_lite.systems import quadruped_data as _data
 
 @contextlib.contextmanager
 def _silent_stdout():
-    """Silence what PyBullet prints while it loads and connects (``argv[0]=`` and the like).
-
-    Its "pybullet build time" banner sits in a buffer of its own and still appears when the
-    process exits; only simulating a quadruped triggers it, never ``import ekm_lite``.
-    """
+    """Silence what PyBullet prints while it loads and connects (``argv[0]=`` and the like)."""
     sys.stdout.flush()
     saved = os.dup(1)
     try:
@@ -98,14 +93,10 @@ class Quadruped:
     Attributes:
         dt: one timestep (the paper: 0.075 s).
         substeps: physics steps per timestep (PyBullet's own default is 240 Hz, i.e. 18).
-        body_size: the widened body box (visual and collision), meters. The stock collision
-            box is 0.05 x 0.25 x 0.19 m; 2 x 2 m is the smallest box of those counted that never
-            tipped under random controls (chapter 6.4). None: the stock file (for comparison).
-        joint_speed: velocity target of a hip or knee at ``|u| = 1`` (the URDF allows 30 rad/s,
-            which makes the robot jump). 4 rad/s is the fastest speed at which the simulator's
-            own ceiling (``benchmarks/quadruped_horizon.py --sweep``: the true simulator
-            restarted with its joints off by 1e-4 or 1e-2 rad) keeps a median of 120 steps
-            within 2 cm on the 400 held-out windows; at 10 rad/s it is 46 steps at best.
+        body_size: the widened body box (visual and collision), meters (the stock collision
+            box is 0.05 x 0.25 x 0.19 m). None: the stock file.
+        joint_speed: velocity target of a hip or knee at ``|u| = 1``, rad/s (the URDF allows
+            30, which makes the robot jump).
         burn_in: random-control steps after the reset before a trajectory starts.
         deterministic_pairs: let PyBullet sort its overlapping pairs each step
             (``deterministicOverlappingPairs``). Only then does a state restored from a
@@ -204,9 +195,17 @@ class Quadruped:
             ((17,), 16)
             >>> client.disconnect()
         """
-        pybullet, pybullet_data, bullet_client = _pybullet()
+        pybullet, _, bullet_client = _pybullet()
         with _silent_stdout():
             client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        robot = self._setup(client)
+        masses = np.array([client.getDynamicsInfo(robot, k)[0]
+                           for k in range(-1, client.getNumJoints(robot))])
+        return client, robot, masses
+
+    def _setup(self, client) -> int:
+        """Set up an empty client as every run starts (the plane, the robot standing); its id."""
+        pybullet, pybullet_data, _ = _pybullet()
         if self.deterministic_pairs:
             client.setPhysicsEngineParameter(deterministicOverlappingPairs=1)
         client.setAdditionalSearchPath(pybullet_data.getDataPath())
@@ -217,9 +216,7 @@ class Quadruped:
                                 flags=pybullet.URDF_USE_INERTIA_FROM_FILE)
         for j in _v.HIP_KNEE_JOINTS:  # start standing: hips and knees bent
             client.resetJointState(robot, j, 0.8 if j % 4 == 1 else 1.6)
-        masses = np.array([client.getDynamicsInfo(robot, k)[0]
-                           for k in range(-1, client.getNumJoints(robot))])
-        return client, robot, masses
+        return robot
 
     def _step(self, client, robot, u: np.ndarray) -> None:
         """Set the 12 motor targets from one control and simulate one step of ``dt``."""
@@ -306,11 +303,8 @@ class Quadruped:
 
     def dataset_chain(self, index: int, n_steps: int = 500_000, n_chains: int = 50,
                       seed: int = 0) -> Trajectory:
-        """Chain ``index`` of ``dataset(n_steps, n_chains, seed)``, simulated alone.
-
-        The same numbers as that chain of the dataset, without simulating the others (a
-        regression test recomputes a few held-out windows this way).
-        """
+        """Chain ``index`` of ``dataset(n_steps, n_chains, seed)``, simulated alone (the same
+        numbers as that chain of the dataset)."""
         if not 0 <= index < n_chains:
             raise ValueError(f"index must be in [0, {n_chains}), got {index}")
         seeds = _data._chain_seeds(seed, n_chains)

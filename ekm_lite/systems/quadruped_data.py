@@ -1,5 +1,5 @@
-"""The quadruped's data: runs simulated by a process pool and cached chunk by chunk, and two
-transforms of them, the left-right mirror and the upright runs.
+"""The quadruped's data: runs simulated by a process pool and cached chunk by chunk, and the
+upright runs among them.
 
 :meth:`ekm_lite.systems.Quadruped.dataset` is the entry point; this module holds what it does.
 Each run (a *chain*) is one chunk: chain k draws its controls, burn-in first, from the k-th child
@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from ekm_lite._checks import check_chains
 from ekm_lite.data import (
     TrajectorySet,
     _atomic_write,
@@ -42,13 +43,10 @@ def _chain_seeds(seed: int, n_chains: int) -> list[np.random.SeedSequence]:
 def _simulate_dataset(sim, n_steps: int, n_chains: int, seed: int, workers: int, cache: bool,
                       progress: bool) -> TrajectorySet:
     """:meth:`Quadruped.dataset <ekm_lite.systems.Quadruped.dataset>` (see there)."""
-    if n_steps <= 0 or n_chains <= 0 or n_steps % n_chains:
-        raise ValueError(f"n_steps ({n_steps}) must be a positive multiple of n_chains "
-                         f"({n_chains})")
+    length = check_chains(n_steps, n_chains)
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
     params = {**sim.params(), "n_steps": n_steps, "n_chains": n_chains, "seed": seed}
-    length = n_steps // n_chains
     folder = _cache_dir() / f"quadruped-chunks-{_cache_key(params)}"
 
     def make() -> TrajectorySet:
@@ -92,60 +90,6 @@ def _write_chain(sim, seed: np.random.SeedSequence, length: int, path: Path) -> 
                                 tipped=traj.tipped)
 
     _atomic_write(path, write)
-
-
-def _mirror(y: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The left-right mirror image of observations (..., 35) and controls (..., 12).
-
-    The widened robot is symmetric about its sagittal plane (body y -> -y): its left and right
-    legs swap, each abduction angle, speed and control changes sign, the hips and knees keep
-    theirs, and so do the heights; the up axis and the linear velocity lose their y, the
-    angular velocity its x and z. The mirror of a run is a run of the same physics. Mirroring
-    twice gives the input back; the dtype is kept.
-
-    Raises:
-        ValueError: a last axis that is not 35 (observations) or 12 (controls).
-
-    Example:
-        >>> y, u = np.zeros((3, 35)), np.eye(12)[:2]
-        >>> float(_mirror(y, u)[1][0, 6]), float(_mirror(*_mirror(y, u))[1][0, 0])
-        (-1.0, 1.0)
-    """
-    y, u = np.asarray(y), np.asarray(u)
-    for name, array, size in (("observations", y, len(_v.OBSERVATIONS)),
-                              ("controls", u, len(_v.ACTUATED))):
-        if array.ndim < 1 or array.shape[-1] != size:
-            raise ValueError(f"{name} must have last dimension {size}, got shape {array.shape}")
-    return (y[..., _v.MIRROR_Y] * _v.MIRROR_Y_SIGN.astype(y.dtype),
-            u[..., _v.MIRROR_U] * _v.MIRROR_U_SIGN.astype(u.dtype))
-
-
-def _mirrored_chains(data: TrajectorySet) -> TrajectorySet:
-    """The chains of a quadruped dataset followed by their mirror images (twice the chains).
-
-    A mirrored chain (:func:`_mirror`) is a run the simulator could have made, so the data
-    double at no simulation cost: the training lever ``ekm-lite train quadruped --mirror``.
-    The head's columns must be observations, by name, whose mirror images are in the head too
-    (all 35, or a left-right symmetric choice of them); ``params`` records ``"mirrored": True``.
-
-    Raises:
-        ValueError: a head column that is not an observation, or one whose mirror image is
-            not in the head.
-    """
-    names = list(data.head_names)
-    unknown = [n for n in names if n not in _v.OBSERVATIONS]
-    if unknown:
-        raise ValueError(f"cannot mirror head columns that are not observations: {unknown}")
-    source = [_v.OBSERVATIONS[_v.MIRROR_Y[_v.OBSERVATIONS.index(n)]] for n in names]
-    lacking = sorted({s for s in source if s not in names})
-    if lacking:
-        raise ValueError(f"the head lacks the mirror images {lacking} of its columns")
-    sign = np.array([_v.MIRROR_Y_SIGN[_v.OBSERVATIONS.index(n)] for n in names], data.head.dtype)
-    head = data.head[..., [names.index(s) for s in source]] * sign
-    y, u = _mirror(data.y, data.u)
-    return TrajectorySet(np.concatenate([data.y, y]), np.concatenate([data.u, u]),
-                         np.concatenate([data.head, head]), data.head_names,
-                         {**data.params, "mirrored": True})
 
 
 def _upright_chains(data: TrajectorySet) -> TrajectorySet:
