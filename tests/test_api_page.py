@@ -80,7 +80,7 @@ PACKAGES = ["ekm_lite", "ekm_lite.systems", "ekm_lite.nets", "ekm_lite.models",
 
 def _exported() -> dict[int, str]:
     out = {}
-    for name in [*PACKAGES, "ekm_lite.envs"]:
+    for name in [*PACKAGES, "ekm_lite.envs", "ekm_lite.mpc.quadruped"]:
         module = importlib.import_module(name)
         for n in module.__all__:
             out[id(getattr(module, n))] = f"{name}.{n}"

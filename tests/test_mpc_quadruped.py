@@ -1,0 +1,135 @@
+"""The quadruped's COM controllers (ekm_lite.mpc.quadruped): a 10-step smoke loop each."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pybullet")
+pytest.importorskip("casadi")
+pytest.importorskip("osqp")
+
+from ekm_lite.mpc._quadruped_tasks import make_env  # noqa: E402
+from ekm_lite.mpc.quadruped import (  # noqa: E402
+    TASKS,
+    SimulatorMPC,
+    ZeroControl,
+    make_controller,
+    run_quadruped_loop,
+)
+
+STEPS, HORIZON, SEED = 10, 2, 2  # a short horizon keeps each loop to a few seconds
+
+
+@pytest.fixture(scope="module")
+def env():
+    env = make_env()
+    yield env
+    env.close()
+
+
+@pytest.fixture(scope="module")
+def reference(env):
+    _, info = env.reset(seed=SEED)
+    return TASKS["steps"].reference(info["com"], HORIZON, STEPS)  # (STEPS + HORIZON + 1,)
+
+
+def spy(controller) -> list:
+    """Record the window the cost is built from at every solve."""
+    seen, original = [], controller.reference_offset
+
+    def offset():
+        seen.append(controller.window.copy())
+        return original()
+
+    controller.reference_offset = offset
+    return seen
+
+
+@pytest.mark.parametrize("kind", ["koopman", "convex", "extended", "shooting"])
+def test_smoke_loop(kind, env, reference):
+    ctrl = make_controller(kind, reference, horizon=HORIZON)
+    seen = spy(ctrl) if kind != "shooting" else None
+    plans = []
+    run = None
+
+    class Recorder:  # keeps the plan of every call
+        history = ctrl.history
+
+        def reset(self):
+            ctrl.reset()
+
+        def __call__(self, y_hist, u_hist):
+            u = ctrl(y_hist, u_hist)
+            plans.append(ctrl.plan)
+            return u
+
+    run = run_quadruped_loop(Recorder(), TASKS["steps"], SEED, STEPS, env)
+    assert run.controls.shape == (STEPS, 12) and run.com.shape == (STEPS + 1,)
+    assert not run.tipped and np.isfinite(run.rms_cm)
+    assert ctrl.fallbacks == 0 and ctrl.clipped == 0
+    for k, plan in enumerate(plans):
+        forces = plan["forces"]  # (N, 12), as planned: no clip after the solve
+        assert forces.shape == (HORIZON, 12)
+        assert np.all(np.abs(forces) <= 1 + 1e-6), f"call {k}: {np.abs(forces).max()}"
+        np.testing.assert_array_equal(plan["reference"], reference[k + 1:k + 1 + HORIZON])
+    if seen is not None:
+        assert len(seen) == STEPS
+        for k, window in enumerate(seen):
+            np.testing.assert_array_equal(window, reference[k + 1:k + 1 + HORIZON])
+
+
+def test_reset_rewinds(env, reference):
+    ctrl = make_controller("koopman", reference, horizon=HORIZON)
+    _, info = env.reset(seed=SEED, options={"history": 1})
+    first = ctrl(info["y_hist"], info["u_hist"])
+    ctrl(info["y_hist"], info["u_hist"])
+    assert ctrl.calls == 2
+    np.testing.assert_array_equal(ctrl.window, reference[2:2 + HORIZON])
+    ctrl.reset()
+    assert ctrl.calls == 0 and ctrl.plan is None
+    np.testing.assert_allclose(ctrl(info["y_hist"], info["u_hist"]), first, atol=1e-6)
+    np.testing.assert_array_equal(ctrl.plan["reference"], reference[1:1 + HORIZON])
+
+
+def test_reference_runs_out(env):
+    ctrl = make_controller("koopman", np.full(HORIZON + 2, 0.17), horizon=HORIZON)
+    _, info = env.reset(seed=SEED, options={"history": 1})
+    ctrl(info["y_hist"], info["u_hist"])
+    ctrl(info["y_hist"], info["u_hist"])
+    with pytest.raises(ValueError, match="reference too short"):
+        ctrl(info["y_hist"], info["u_hist"])
+
+
+@pytest.mark.parametrize("bad, match", [(np.full(5, 0.17), "too short"),
+                                        (np.r_[np.full(20, 0.17), np.nan], "NaN"),
+                                        (np.full((20, 2), 0.17), "dimensions")])
+def test_bad_reference(bad, match):
+    with pytest.raises(ValueError, match=match):
+        make_controller("koopman", bad, horizon=10)
+
+
+def test_unknown_kind():
+    with pytest.raises(ValueError, match="unknown controller kind 'nmpc'"):
+        make_controller("nmpc", np.full(20, 0.17))
+
+
+def test_wrong_history_shape(reference):
+    ctrl = make_controller("koopman", reference, horizon=HORIZON)
+    with pytest.raises(ValueError, match="y_hist"):
+        ctrl(np.zeros((2, 34)), np.zeros((1, 12)))
+
+
+def test_tasks_and_baselines(env):
+    ref = TASKS["steps"].reference(0.2, 10)
+    assert ref.shape == (131,) and ref[9] == 0.2 and ref[10] == 0.18 and ref[65] == 0.14
+    sine = TASKS["sinusoid"].reference(0.2, 10)
+    np.testing.assert_allclose(sine[20], 0.17 + 0.02 * np.sin(2 * np.pi * 20 * 0.075 / 3))
+    run = run_quadruped_loop(ZeroControl(), TASKS["sinusoid"], SEED, 3, env)
+    assert np.all(run.controls == 0) and run.metrics()["steps"] == 3
+    sim = SimulatorMPC(TASKS["sinusoid"].reference(run.com[0], 2, 3), horizon=2, samples=3,
+                       iterations=1)
+    planned = run_quadruped_loop(sim, TASKS["sinusoid"], SEED, 3, env)
+    assert planned.com[0] == run.com[0]  # the same start
+    assert np.all(np.abs(planned.controls) <= 1)
+    np.testing.assert_array_equal(sim.plan["reference"], sim.reference[3:5])
