@@ -153,12 +153,24 @@ def plot_error_by_step(ax, diagnoses: Mapping, eps: float | None = None,
 
 
 # matplotlib's JavaScript player draws its buttons with Font Awesome icons, linked from a CDN;
-# plain characters draw the same buttons with nothing to fetch.
+# small inline SVG icons draw the same buttons with nothing to fetch and no font to miss (the
+# media characters U+23EE, U+23ED and U+23F8 are in none of Debian's default fonts).
+_ICON_PATHS = {
+    "fa fa-minus": "M1 5h10v2H1z",
+    "fa fa-fast-backward": "M0 1h2v10H0zM7 1v10L2 6zM12 1v10L7 6z",
+    "fa fa-step-backward": "M1 1h2v10H1zM11 1v10L4 6z",
+    "fa fa-play fa-flip-horizontal": "M10 1v10L2 6z",
+    "fa fa-pause": "M2 1h3v10H2zM7 1h3v10H7z",
+    "fa fa-play": "M2 1l8 5-8 5z",
+    "fa fa-step-forward": "M9 1h2v10H9zM1 1l7 5-7 5z",
+    "fa fa-fast-forward": "M10 1h2v10h-2zM0 1l5 5-5 5zM5 1l5 5-5 5z",
+    "fa fa-plus": "M5 1h2v4h4v2H7v4H5V7H1V5h4z",
+}
 _PLAYER_ICONS = {
-    "fa fa-minus": "&minus;", "fa fa-fast-backward": "&#x23EE;",
-    "fa fa-step-backward": "&#x25C1;|", "fa fa-play fa-flip-horizontal": "&#x25C0;",
-    "fa fa-pause": "&#x23F8;", "fa fa-play": "&#x25B6;", "fa fa-step-forward": "|&#x25B7;",
-    "fa fa-fast-forward": "&#x23ED;", "fa fa-plus": "+",
+    icon: ('<svg class="anim-icon" width="12" height="12" viewBox="0 0 12 12" '
+           'aria-hidden="true" focusable="false" style="vertical-align: middle">'
+           f'<path d="{path}" fill="currentColor"/></svg>')
+    for icon, path in _ICON_PATHS.items()
 }
 
 
@@ -166,7 +178,7 @@ def animation_html(anim, frame_format: str = "jpeg") -> str:
     """An animation as self-contained HTML that requests nothing from the network.
 
     matplotlib's ``to_jshtml`` player, with its Font Awesome stylesheet link (a CDN request)
-    removed and its button icons drawn as plain characters; frames are embedded as JPEG by
+    removed and its button icons drawn as inline SVG; frames are embedded as JPEG by
     default, several times smaller than PNG.
 
     Args:

@@ -37,3 +37,27 @@ def test_histogram_and_explorer():
     slider.value = 5  # redraws
     assert slider.max == 19 and image.value != first
     assert plt.get_fignums() == []  # no pyplot figure left open
+
+
+def test_animation_buttons_are_inline_svg_icons():
+    import html as html_lib
+    import re
+
+    from ekm_lite.plotting import animate_double_well, animation_html
+
+    page = animation_html(animate_double_well({"a": np.zeros(4)}, target=1.0, dpi=20))
+    assert "font-awesome" not in page and not re.search(r'class="[^"]*\bfa\b', page)
+    buttons = re.findall(r'<button\b([^>]*)>(.*?)</button>', page, flags=re.S)
+    titles = [re.search(r'title="([^"]*)"', attrs).group(1) for attrs, _ in buttons]
+    assert titles == ["Decrease speed", "First frame", "Previous frame", "Play backwards",
+                      "Pause", "Play", "Next frame", "Last frame", "Increase speed"]
+    icons = set()
+    for title, (_, label) in zip(titles, buttons, strict=True):
+        # what the button draws: no character a font could lack (Latin-1 only), one SVG icon
+        text = html_lib.unescape(label)
+        assert all(ord(c) < 256 for c in text), f"{title}: {text!r}"
+        svg = re.fullmatch(r'\s*<svg [^>]*width="12" height="12" viewBox="0 0 12 12"[^>]*>'
+                           r'<path d="([^"]+)" fill="currentColor"/></svg>\s*', label)
+        assert svg, f"{title}: {label!r}"
+        icons.add(svg.group(1))
+    assert len(icons) == 9  # nine different icons

@@ -103,7 +103,8 @@ def in_box(states: np.ndarray, target: float, tol: float = 0.05) -> np.ndarray:
 def run_closed_loop(controller: Callable[[np.ndarray, np.ndarray], float], task: Task,
                     steps: int | None = None, well: DoubleWell | None = None,
                     keep_plans: bool = False) -> ClosedLoop:
-    """Run ``controller`` on the true double well for one task.
+    """Run ``controller`` on the true double well for one task, through
+    :class:`~ekm_lite.envs.DoubleWellEnv`.
 
     The controller sees only past positions and forces: at step k it gets the positions
     x_{k-T}..x_k (T + 1, 1) and forces u_{k-T}..u_{k-1} (T, 1), where T = ``controller.history``
@@ -128,14 +129,19 @@ def run_closed_loop(controller: Callable[[np.ndarray, np.ndarray], float], task:
         >>> run.states.shape, run.success
         ((4, 2), False)
     """
+    from ekm_lite.envs import DoubleWellEnv  # gymnasium, imported when a loop runs
+
     well = well or DoubleWell()
     steps = task.steps if steps is None else steps
+    env = DoubleWellEnv(c_max=task.c_max, target=task.target, state0=(task.x0, 0.0),
+                        max_steps=None, well=well)
+    _, info = env.reset()
     T = controller.history
     controller.reset()
     x_hist = [task.x0] * (T + 1)
     u_hist = [0.0] * T
     states = np.zeros((steps + 1, 2))
-    states[0] = task.x0, 0.0
+    states[0] = info["state"]
     forces, times, plans = np.zeros(steps), np.zeros(steps), []
     for k in range(steps):
         start = time.perf_counter()
@@ -146,10 +152,10 @@ def run_closed_loop(controller: Callable[[np.ndarray, np.ndarray], float], task:
             raise ValueError(f"controller returned the non-finite force {u!r} at step {k}")
         check_bounds(f"the force at step {k}", np.array([u], dtype=float), -task.c_max,
                      task.c_max, context=" (the task's bound +-c_max)")
-        forces[k] = u = float(np.clip(u, -task.c_max, task.c_max))
-        states[k + 1] = well.step(states[k : k + 1], [[u]])[0]
-        x_hist.append(states[k + 1, 0])
-        u_hist.append(u)
+        obs, _, _, _, info = env.step(float(u))  # the env clips within 1e-9 of the bound
+        forces[k], states[k + 1] = info["force"], info["state"]
+        x_hist.append(float(obs[0]))
+        u_hist.append(forces[k])
         if keep_plans:
             plans.append(getattr(controller, "plan", None))
     ok = in_box(states[1:], task.target)

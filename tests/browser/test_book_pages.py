@@ -17,7 +17,10 @@ protocol, and a dead proxy behind that), then, once MathJax has typeset it, fail
 * an output cell with stderr or a traceback (myst-nb's ``output stderr`` and ``output
   traceback`` classes, or "Traceback (most recent call last)" in any output);
 * a table whose rows do not all have as many cells as its first (header) row (colspans and
-  rowspans counted).
+  rowspans counted);
+* an animation player (``ekm_lite.plotting.animation_html``) with a button that does not draw
+  an SVG icon of non-zero size, or whose label has a character outside Latin-1 (a glyph the
+  reader's fonts may lack: an empty box); and no player at all on the pages in ANIMATION_PAGES.
 
 It saves screenshots of three pages (the top 6000 px) under build/screenshots (or
 $EKM_SCREENSHOTS). Chromium and chromedriver: /usr/bin/chromium and /usr/bin/chromedriver (the
@@ -43,6 +46,7 @@ BOOK = Path(os.environ.get("EKM_BOOK_HTML", ROOT / "book" / "_build" / "html")).
 SCREENSHOTS = Path(os.environ.get("EKM_SCREENSHOTS", ROOT / "build" / "screenshots"))
 SCREENSHOT_PAGES = ("intro.html", "05_double_well_results.html", "07_mpc.html")
 SCREENSHOT_MAX_HEIGHT = 6000
+ANIMATION_PAGES = ("06_quadruped.html", "07_mpc.html")  # each shows an animation_html player
 IN_CI = os.environ.get("CI", "").lower() == "true"
 
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -177,6 +181,33 @@ document.querySelectorAll('table').forEach((table, i) => {
 return problems;
 """
 
+# The animation players' buttons (matplotlib's to_jshtml player, as ekm_lite.plotting.
+# animation_html rewrites it): each must draw an inline SVG icon of non-zero size, and no
+# character a font could lack (a Font Awesome <i> with its stylesheet blocked is 0 x 0; a
+# character icon such as U+23EE has no SVG and is an empty box in Debian's default fonts).
+PLAYER_PROBLEMS = """
+const problems = [], groups = document.querySelectorAll('.anim-buttons');
+groups.forEach((group, g) => {
+  const buttons = group.querySelectorAll('button');
+  if (buttons.length !== 9) problems.push(`player ${g + 1}: ${buttons.length} buttons, not 9`);
+  buttons.forEach((button) => {
+    const label = button.textContent.replace(/\\s+/g, ' ').trim();
+    const name = `player ${g + 1}, button "${button.title || label}"`;
+    if (/[^\\u0000-\\u00ff]/.test(label))
+      problems.push(`${name}: draws the character "${label}", a glyph a font may lack`);
+    const svg = button.querySelector('svg');
+    if (!svg) { problems.push(`${name}: no SVG icon`); return; }
+    const box = svg.getBoundingClientRect();
+    const shapes = Array.from(svg.querySelectorAll('path, rect, polygon, circle, line'));
+    if (!(box.width > 0 && box.height > 0))
+      problems.push(`${name}: its SVG icon is ${box.width} x ${box.height} px`);
+    else if (!shapes.some((s) => { const b = s.getBBox(); return b.width > 0 && b.height > 0; }))
+      problems.push(`${name}: its SVG icon draws no shape`);
+  });
+});
+return {players: groups.length, problems: problems};
+"""
+
 
 def _settled(driver) -> bool:
     """The page has loaded and is not about to redirect (index.html is a meta refresh)."""
@@ -260,6 +291,10 @@ def test_page(browser, page):
     mathjax = browser.execute_async_script(WAIT_FOR_MATHJAX)
     broken = browser.execute_async_script(BROKEN_IMAGES)
     problems = browser.execute_script(DOM_PROBLEMS)
+    players = browser.execute_script(PLAYER_PROBLEMS)
+    problems += players["problems"]
+    if Path(page).name in ANIMATION_PAGES and not players["players"]:
+        problems.append("no animation player (an animation_html output) on the page")
     if Path(page).name in SCREENSHOT_PAGES:
         _screenshot(browser, page)
     if mathjax.get("timeout") or mathjax.get("error"):
@@ -271,3 +306,31 @@ def test_page(browser, page):
     problems += [f"console error: {entry['message'][:300]}" for entry in browser.get_log("browser")
                  if entry["level"] == "SEVERE"]
     assert not problems, f"{page}: {len(problems)} problems\n  " + "\n  ".join(problems)
+
+
+def test_player_check_on_generated_pages(browser, tmp_path):
+    """PLAYER_PROBLEMS itself: it passes animation_html's player and fails the old icons."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import numpy as np
+
+    from ekm_lite.plotting import animate_double_well, animation_html
+
+    anim = animate_double_well({"a": np.zeros(3)}, target=1.0, dpi=20)
+    raw = anim.to_jshtml()  # Font Awesome icons, their stylesheet blocked here
+    old = raw  # the character icons animation_html used to draw
+    for icon, text in {"minus": "&minus;", "fast-backward": "&#x23EE;",
+                       "step-backward": "&#x25C1;|", "play fa-flip-horizontal": "&#x25C0;",
+                       "pause": "&#x23F8;", "play": "&#x25B6;", "step-forward": "|&#x25B7;",
+                       "fast-forward": "&#x23ED;", "plus": "+"}.items():
+        old = old.replace(f'<i class="fa fa-{icon}"></i>', text)
+    found = {}
+    for name, body in (("good", animation_html(anim)), ("raw", raw), ("old", old)):
+        path = tmp_path / f"{name}.html"
+        path.write_text(f"<!DOCTYPE html><html><body>{body}</body></html>", encoding="utf-8")
+        browser.get(path.as_uri())
+        found[name] = browser.execute_script(PLAYER_PROBLEMS)
+    assert found["good"] == {"players": 1, "problems": []}, found["good"]
+    assert found["raw"]["players"] == 1 and len(found["raw"]["problems"]) == 9, found["raw"]
+    assert found["old"]["players"] == 1 and len(found["old"]["problems"]) >= 9, found["old"]
