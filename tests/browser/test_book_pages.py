@@ -20,7 +20,8 @@ protocol, and a dead proxy behind that), then, once MathJax has typeset it, fail
   rowspans counted);
 * an animation player (``ekm_lite.plotting.animation_html``) with a button that does not draw
   an SVG icon of non-zero size, or whose label has a character outside Latin-1 (a glyph the
-  reader's fonts may lack: an empty box); and no player at all on the pages in ANIMATION_PAGES.
+  reader's fonts may lack: an empty box); and no player at all on a page of ANIMATION_PAGES
+  that has cell outputs (a book built without executing its notebooks has none).
 
 It saves screenshots of three pages (the top 6000 px) under build/screenshots (or
 $EKM_SCREENSHOTS). Chromium and chromedriver: /usr/bin/chromium and /usr/bin/chromedriver (the
@@ -205,7 +206,8 @@ groups.forEach((group, g) => {
       problems.push(`${name}: its SVG icon draws no shape`);
   });
 });
-return {players: groups.length, problems: problems};
+return {players: groups.length, problems: problems,
+        outputs: document.querySelectorAll('.cell_output').length};
 """
 
 
@@ -293,7 +295,7 @@ def test_page(browser, page):
     problems = browser.execute_script(DOM_PROBLEMS)
     players = browser.execute_script(PLAYER_PROBLEMS)
     problems += players["problems"]
-    if Path(page).name in ANIMATION_PAGES and not players["players"]:
+    if Path(page).name in ANIMATION_PAGES and players["outputs"] and not players["players"]:
         problems.append("no animation player (an animation_html output) on the page")
     if Path(page).name in SCREENSHOT_PAGES:
         _screenshot(browser, page)
@@ -331,6 +333,6 @@ def test_player_check_on_generated_pages(browser, tmp_path):
         path.write_text(f"<!DOCTYPE html><html><body>{body}</body></html>", encoding="utf-8")
         browser.get(path.as_uri())
         found[name] = browser.execute_script(PLAYER_PROBLEMS)
-    assert found["good"] == {"players": 1, "problems": []}, found["good"]
+    assert found["good"] == {"players": 1, "problems": [], "outputs": 0}, found["good"]
     assert found["raw"]["players"] == 1 and len(found["raw"]["problems"]) == 9, found["raw"]
     assert found["old"]["players"] == 1 and len(found["old"]["problems"]) >= 9, found["old"]
