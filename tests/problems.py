@@ -79,3 +79,12 @@ def randomize(module: torch.nn.Module, scale: float = 1.0, seed: int = 0,
             else:
                 p.copy_(noise * scale)
     return module
+
+
+def quick_config(**overrides):
+    """A :class:`~ekm_lite.TrainConfig` that trains in about a second: 30 steps of 16 windows,
+    rollouts 3 -> 6, a log entry and a checkpoint every 10 steps."""
+    from ekm_lite.train import TrainConfig
+
+    return TrainConfig(**{"steps": 30, "batch": 16, "rollout_start": 3, "rollout_end": 6,
+                          "log_every": 10, "checkpoint_every": 10, **overrides})

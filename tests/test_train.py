@@ -6,7 +6,7 @@ from dataclasses import asdict, fields
 
 import pytest
 import torch
-from problems import randomize, tiny_double_well, tiny_model
+from problems import quick_config, randomize, tiny_double_well, tiny_model
 
 from ekm_lite._threads import torch_threads
 from ekm_lite.checkpoint import load_checkpoint
@@ -17,11 +17,6 @@ from ekm_lite.train import _MAX_NONFINITE_IN_A_ROW, TrainConfig, train
 @pytest.fixture(scope="module")
 def data():
     return tiny_double_well(n_steps=8_000, n_chains=4, seed=11)
-
-
-def quick(**kw):
-    return TrainConfig(**{"steps": 30, "batch": 16, "rollout_start": 3, "rollout_end": 6,
-                          "log_every": 10, "checkpoint_every": 10, **kw})
 
 
 def test_curriculum_and_schedule():
@@ -58,7 +53,7 @@ def test_every_field_is_checked_when_the_config_is_made(values, message):
 
 
 def test_a_stored_config_round_trips_and_unknown_or_retired_fields_are_refused():
-    config = quick(consistency_weight=0.5, device="auto")
+    config = quick_config(consistency_weight=0.5, device="auto")
     assert TrainConfig.from_dict(asdict(config)) == config
     retired = {"warmup_steps", "polish_steps", "polish_weight", "head_discount",
                "average_decay"}
@@ -69,7 +64,7 @@ def test_a_stored_config_round_trips_and_unknown_or_retired_fields_are_refused()
 
 @pytest.mark.parametrize("kind", ["koopman", "extended"])
 def test_training_lowers_the_loss_and_is_repeatable(data, kind):
-    runs = [train(tiny_model(kind), data, quick(steps=30, lr=3e-3), progress=False)
+    runs = [train(tiny_model(kind), data, quick_config(steps=30, lr=3e-3), progress=False)
             for _ in range(2)]
     first, last = runs[0].log[0]["head"], runs[0].log[-1]["head"]
     assert last < first
@@ -80,7 +75,7 @@ def test_training_lowers_the_loss_and_is_repeatable(data, kind):
 
 
 def test_the_objective_is_the_weighted_sum_of_the_terms_on_the_schedule(data, monkeypatch):
-    cfg = quick(steps=4, cycle_weight=2.0, bounds_weight=3.0, consistency_weight=0.5,
+    cfg = quick_config(steps=4, cycle_weight=2.0, bounds_weight=3.0, consistency_weight=0.5,
                 consistency_steps=2, log_every=1, rollout_start=2, rollout_end=5,
                 curriculum_frac=1.0)
     model = tiny_model("extended")
@@ -107,7 +102,7 @@ def test_the_objective_is_the_weighted_sum_of_the_terms_on_the_schedule(data, mo
 
 
 def test_consistency_weight_reaches_the_objective_and_the_curve_is_recorded(data, tmp_path):
-    cfg = quick(consistency_weight=2.0, consistency_steps=2, eval_every=10)
+    cfg = quick_config(consistency_weight=2.0, consistency_steps=2, eval_every=10)
     assert cfg.weight("consistency") == 2.0 and cfg.weight("head") == 1.0
     calls = []
 
@@ -124,14 +119,15 @@ def test_consistency_weight_reaches_the_objective_and_the_curve_is_recorded(data
 
 def test_a_head_can_pick_any_data_columns_by_name(data):
     # the head (v, x) reverses the data's (x, v): the model's first head quantity is v
-    model = train(tiny_model("koopman", head=("v", "x")), data, quick(steps=2),
+    model = train(tiny_model("koopman", head=("v", "x")), data, quick_config(steps=2),
                   progress=False).model
     v = data.head[..., 1].ravel()
     assert model.head_mean[0].item() == pytest.approx(v.mean(), rel=1e-5)
     with pytest.raises(ValueError, match=r"\['theta'\] not in the data's head"):
-        train(tiny_model("koopman", head=("x", "theta")), data, quick(steps=2), progress=False)
+        train(tiny_model("koopman", head=("x", "theta")), data, quick_config(steps=2),
+              progress=False)
     with pytest.raises(ValueError, match="observed_head=1"):
-        train(tiny_model("koopman", head=("v", "x"), observed_head=1), data, quick(steps=2),
+        train(tiny_model("koopman", head=("v", "x"), observed_head=1), data, quick_config(steps=2),
               progress=False)
 
 
@@ -152,7 +148,7 @@ def _nan_at(monkeypatch, steps: set[int]) -> None:
 def test_a_nan_batch_is_skipped_and_the_learning_rate_halved_from_then_on(data, tmp_path,
                                                                           monkeypatch):
     _nan_at(monkeypatch, {5})
-    cfg = quick(steps=12, log_every=1, checkpoint_every=0)
+    cfg = quick_config(steps=12, log_every=1, checkpoint_every=0)
     result = train(tiny_model("koopman"), data, cfg, checkpoint=tmp_path / "n.ckpt",
                    progress=False)
     assert result.nonfinite_steps == 1
@@ -170,30 +166,31 @@ def test_a_nan_batch_is_skipped_and_the_learning_rate_halved_from_then_on(data, 
 def test_nineteen_nan_steps_in_a_row_are_survived_and_twenty_stop_the_run(data, monkeypatch):
     run = range(3, 3 + _MAX_NONFINITE_IN_A_ROW - 1)  # steps 3..21: 19 in a row
     _nan_at(monkeypatch, set(run))
-    result = train(tiny_model("koopman"), data, quick(steps=24, log_every=1), progress=False)
+    result = train(tiny_model("koopman"), data, quick_config(steps=24, log_every=1), progress=False)
     assert _MAX_NONFINITE_IN_A_ROW == 20 and result.nonfinite_steps == 19
     last = result.log[-1]
-    assert last["lr"] == pytest.approx(quick(steps=24).learning_rate(23) / 2 ** 19)
+    assert last["lr"] == pytest.approx(quick_config(steps=24).learning_rate(23) / 2 ** 19)
     monkeypatch.undo()
     _nan_at(monkeypatch, set(range(3, 100)))
     with pytest.raises(FloatingPointError, match="20 non-finite steps in a row up to step 22"):
-        train(tiny_model("koopman"), data, quick(steps=40), progress=False)
+        train(tiny_model("koopman"), data, quick_config(steps=40), progress=False)
 
 
 def test_device_auto_is_the_cpu_without_a_gpu(data, monkeypatch):
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
-    cfg = quick(steps=3, device="auto")
+    cfg = quick_config(steps=3, device="auto")
     assert cfg.resolved_device() == "cpu"
     result = train(tiny_model("koopman"), data, cfg, progress=False)
     assert result.device == "cpu" and result.log[-1]["step"] == 3
     assert {p.device.type for p in result.model.parameters()} == {"cpu"}
     monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
-    assert cfg.resolved_device() == "cuda" and quick(device="cpu").resolved_device() == "cpu"
+    assert cfg.resolved_device() == "cuda" and quick_config(device="cpu").resolved_device() == "cpu"
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a GPU")
 def test_device_auto_trains_on_the_gpu_where_there_is_one(data):
-    result = train(tiny_model("koopman"), data, quick(steps=3, device="auto"), progress=False)
+    result = train(tiny_model("koopman"), data, quick_config(steps=3, device="auto"),
+                   progress=False)
     assert result.device == "cuda" and result.nonfinite_steps == 0
     assert {p.device.type for p in result.model.parameters()} == {"cuda"}
 
@@ -209,7 +206,7 @@ def test_threads_apply_while_training_and_are_restored(data, monkeypatch):
     monkeypatch.setattr(torch.nn.utils, "clip_grad_norm_", spy)
     before = torch.get_num_threads()
     want = 1 if before != 1 else 2
-    train(tiny_model("koopman"), data, quick(steps=3, threads=want), progress=False)
+    train(tiny_model("koopman"), data, quick_config(steps=3, threads=want), progress=False)
     assert seen == [want] * 3
     assert torch.get_num_threads() == before
 

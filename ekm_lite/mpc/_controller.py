@@ -138,7 +138,11 @@ class Controller:
             return self.fallback()
         self.status = plan.pop("status", "solved")
         self.plan, self._shift = plan, 0
-        return float(plan["forces"][0])
+        return self._control(plan["forces"][0])
+
+    def _control(self, value) -> float:
+        """A plan's control as this controller returns it: one force, a float."""
+        return float(value)
 
     def state(self, y_hist: np.ndarray, u_hist: np.ndarray) -> np.ndarray:
         """The state the plan starts from, estimated from the history."""
@@ -171,8 +175,8 @@ class Controller:
         self.fallbacks += 1
         self._shift += 1
         if self.plan is None or self._shift >= len(self.plan["forces"]):
-            return 0.0
-        return float(self.plan["forces"][self._shift])
+            return self._control(0.0)
+        return self._control(self.plan["forces"][self._shift])
 
 
 class LearnedController(Controller):

@@ -145,25 +145,16 @@ class _Quadruped(LearnedController):
         return np.clip(u, -1.0, 1.0)
 
     def solve(self, y_hist: np.ndarray, u_hist: np.ndarray) -> np.ndarray:
-        """The plan's first controls (12,), or the previous plan's next on a ``SolveError``."""
-        state = self.state(y_hist, u_hist)
-        try:
-            plan = self.optimize(state)
-        except SolveError as err:
-            self.status = f"failed: {err}"
-            return self.fallback()
-        self.status = plan.pop("status", "solved")
-        plan["reference"] = self.window.copy()
-        self.plan, self._shift = plan, 0
-        return np.array(plan["forces"][0], dtype=float)
+        """The plan's first controls (12,), or the previous plan's next on a ``SolveError``;
+        a new plan records the reference window it was made for."""
+        u = super().solve(y_hist, u_hist)
+        if not self.status.startswith("failed"):
+            self.plan["reference"] = self.window.copy()
+        return u
 
-    def fallback(self) -> np.ndarray:
-        """The previous plan's next controls (zeros if there are none)."""
-        self.fallbacks += 1
-        self._shift += 1
-        if self.plan is None or self._shift >= len(self.plan["forces"]):
-            return np.zeros(_N_U)
-        return np.array(self.plan["forces"][self._shift], dtype=float)
+    def _control(self, value) -> np.ndarray:
+        """A plan's controls as the controller returns them: (12,) floats (zeros from 0)."""
+        return np.broadcast_to(np.asarray(value, dtype=float), (_N_U,)).copy()
 
     def com(self, Z: np.ndarray) -> np.ndarray:
         """(..., ) COM heights of lifted states Z (..., n_z)."""
