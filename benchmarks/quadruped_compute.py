@@ -4,6 +4,7 @@ an unconstrained reference network, with a fitted trend and the paper's compute 
     python benchmarks/quadruped_compute.py --flops          # FLOPs per step (~2 min), no training
     python benchmarks/quadruped_compute.py --run extended 1500   # one budget (resumable)
     python benchmarks/quadruped_compute.py --ladder         # every missing budget, cheapest first
+    python benchmarks/quadruped_compute.py --ladder --data-steps 500000 --max-steps 4000
     python benchmarks/quadruped_compute.py --table          # the stored rows and the fit
 
 Compute is counted, not timed: torch's ``FlopCounterMode`` counts the matrix products of one
@@ -19,7 +20,9 @@ The Extended runs are the shipped card's command with another ``--steps``; the r
 :func:`ekm_lite.train` and recipe (no lift, no convexity, no control map: nothing an MPC
 could use, and nothing that limits what it can fit). Rows from the research record
 (``research/data/quadruped_ab.json``) of the same recipes are included with their data size,
-so a reader can tell them from the new runs, all on the shipped 2,000,000 training steps.
+so a reader can tell them from the new runs. Every row records its training data size
+(``--data-steps``: the shipped 2,000,000 steps by default; the ladder of the book's curve runs on
+500,000, the size of the research record's runs, which costs a quarter of the simulation).
 Each run checkpoints under ``~/.cache/ekm_lite/checkpoints/q_compute_*`` and resumes.
 Rows go to ``book/data/quadruped_compute.json``.
 """
@@ -61,8 +64,8 @@ RECORD = ROOT / "research" / "data" / "quadruped_ab.json"
 DATA_STEPS = 2_000_000  # the shipped Extended model's data
 N_WINDOWS = 300
 EPS = {"1cm": 0.01, "2cm": 0.02, "5cm": 0.05}
-BUDGETS = {"extended": [750, 1500, 3000, 6000, 12000, 48000],
-           "reference": [375, 750, 1500, 3000, 6000]}
+BUDGETS = {"extended": [375, 750, 1500, 3000, 6000, 12000, 48000],
+           "reference": [125, 250, 500, 1000, 2000, 4000, 6000]}
 #: Research-record rows of the same recipes (name -> model).
 RECORDED = {"learning rate 5e-3": "extended", "learning rate 5e-3, 8,000 steps": "extended",
             "1M training steps, learning rate 5e-3": "extended",
@@ -94,18 +97,21 @@ class ReferenceModel(LiftedModel):
         return z + self.step_net(torch.cat([z, u], -1))  # (B, n_z)
 
 
-def _extended_command(steps: int) -> list[str]:
-    """The shipped Extended card's command, with ``steps`` Adam steps and its own directory."""
+def _extended_command(steps: int, data_steps: int = DATA_STEPS) -> list[str]:
+    """The shipped Extended card's command, with ``steps`` Adam steps on ``data_steps`` of
+    training data and its own directory."""
     words = shlex.split(load_pretrained("quadruped", "extended").card["command"])[1:]
     words = [w for w in words if w != "--export"]
     words[words.index("--steps") + 1] = str(steps)
-    words[words.index("--checkpoint-dir") + 1] = str(_directory("extended", steps))
+    words[words.index("--data-steps") + 1] = str(data_steps)
+    words[words.index("--checkpoint-dir") + 1] = str(_directory("extended", steps, data_steps))
     words[words.index("--eval-every") + 1] = "0"
     return words
 
 
-def _directory(model: str, steps: int) -> Path:
-    return _cache_dir() / "checkpoints" / f"q_compute_{model}_{steps}"
+def _directory(model: str, steps: int, data_steps: int = DATA_STEPS) -> Path:
+    suffix = "" if data_steps == DATA_STEPS else f"_{data_steps // 1000}k"
+    return _cache_dir() / "checkpoints" / f"q_compute_{model}_{steps}{suffix}"
 
 
 def _config(model: str, steps: int) -> TrainConfig:
@@ -166,26 +172,27 @@ def _measure(net) -> dict[str, float]:
     return {k: float(np.median(horizons(net, windows, eps))) for k, eps in EPS.items()}
 
 
-def run(model: str, steps: int) -> dict:
-    """Train (or resume) one budget and measure it; one row."""
-    directory = _directory(model, steps)
+def run(model: str, steps: int, data_steps: int = DATA_STEPS) -> dict:
+    """Train (or resume) one budget on ``data_steps`` of data and measure it; one row."""
+    directory = _directory(model, steps, data_steps)
     if model == "extended":
-        command = ["ekm-lite", *_extended_command(steps)]
+        command = ["ekm-lite", *_extended_command(steps, data_steps)]
         subprocess.run([sys.executable, "-m", "ekm_lite.cli", *command[1:]], check=True,
                        env={**os.environ, "OMP_NUM_THREADS": "1"})
         net = load_checkpoint(directory / "quadruped_extended.ckpt")[0]
     else:
         from ekm_lite._registry import DATA_CHAINS, SYSTEMS
 
-        command = ["python", "benchmarks/quadruped_compute.py", "--run", model, str(steps)]
+        command = ["python", "benchmarks/quadruped_compute.py", "--run", model, str(steps),
+                   "--data-steps", str(data_steps)]
         torch.set_num_threads(1)
-        data = SYSTEMS["quadruped"].data(DATA_STEPS, 1, DATA_CHAINS)
+        data = SYSTEMS["quadruped"].data(data_steps, 1, DATA_CHAINS)
         net = _build(model)
         net = train(net, data, _config(model, steps), checkpoint=directory / "reference.ckpt",
                     progress=False).model
     name = "quadruped_extended.ckpt" if model == "extended" else "reference.ckpt"
     wall = torch.load(directory / name, weights_only=False, map_location="cpu")["wall_time"]
-    return {"model": model, "steps": steps, "data_steps": DATA_STEPS,
+    return {"model": model, "steps": steps, "data_steps": data_steps,
             "core_hours": wall / 3600, "horizon": _measure(net),
             "source": "benchmarks/quadruped_compute.py", "command": shlex.join(command)}
 
@@ -266,6 +273,10 @@ def main() -> None:
     parser.add_argument("--run", nargs=2, metavar=("MODEL", "STEPS"))
     parser.add_argument("--ladder", action="store_true", help="run every missing budget")
     parser.add_argument("--table", action="store_true", help="print the stored rows only")
+    parser.add_argument("--data-steps", type=int, default=DATA_STEPS,
+                        help="training data of the runs (default: the shipped 2,000,000)")
+    parser.add_argument("--max-steps", type=int, default=None,
+                        help="the ladder runs only budgets up to this many Adam steps")
     args = parser.parse_args()
     if args.table:
         print(table(json.loads(OUT.read_text())))
@@ -279,13 +290,14 @@ def main() -> None:
     if args.run:
         todo = [(args.run[0], int(args.run[1]))]
     elif args.ladder:
-        todo = sorted(((m, s) for m, budgets in BUDGETS.items() for s in budgets),
+        todo = sorted(((m, s) for m, budgets in BUDGETS.items() for s in budgets
+                       if args.max_steps is None or s <= args.max_steps),
                       key=lambda job: job[1])
     for model, steps in todo:
-        if any(r["model"] == model and r["steps"] == steps and r["data_steps"] == DATA_STEPS
+        if any(r["model"] == model and r["steps"] == steps and r["data_steps"] == args.data_steps
                for r in [*rows, *recorded_rows()]):
             continue
-        rows.append(run(model, steps))
+        rows.append(run(model, steps, args.data_steps))
         store([*rows, *recorded_rows()], flops)
     print(table(store([*rows, *recorded_rows()], flops)))
 

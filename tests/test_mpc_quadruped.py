@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 pytest.importorskip("pybullet")
-pytest.importorskip("casadi")
 pytest.importorskip("osqp")
 
 from ekm_lite.mpc._quadruped_tasks import make_env  # noqa: E402
@@ -35,21 +34,21 @@ def reference(env):
 
 
 def spy(controller) -> list:
-    """Record the window the cost is built from at every solve."""
-    seen, original = [], controller.reference_offset
+    """Record the window the plan is optimized for at every solve."""
+    seen, original = [], controller.optimize
 
-    def offset():
+    def optimize(z0):
         seen.append(controller.window.copy())
-        return original()
+        return original(z0)
 
-    controller.reference_offset = offset
+    controller.optimize = optimize
     return seen
 
 
 @pytest.mark.parametrize("kind", ["koopman", "convex", "extended", "shooting"])
 def test_smoke_loop(kind, env, reference):
     ctrl = make_controller(kind, reference, horizon=HORIZON)
-    seen = spy(ctrl) if kind != "shooting" else None
+    seen = spy(ctrl)
     plans = []
     run = None
 
@@ -73,10 +72,9 @@ def test_smoke_loop(kind, env, reference):
         assert forces.shape == (HORIZON, 12)
         assert np.all(np.abs(forces) <= 1 + 1e-6), f"call {k}: {np.abs(forces).max()}"
         np.testing.assert_array_equal(plan["reference"], reference[k + 1:k + 1 + HORIZON])
-    if seen is not None:
-        assert len(seen) == STEPS
-        for k, window in enumerate(seen):
-            np.testing.assert_array_equal(window, reference[k + 1:k + 1 + HORIZON])
+    assert len(seen) == STEPS
+    for k, window in enumerate(seen):
+        np.testing.assert_array_equal(window, reference[k + 1:k + 1 + HORIZON])
 
 
 def test_reset_rewinds(env, reference):

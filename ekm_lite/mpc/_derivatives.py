@@ -109,6 +109,37 @@ class AffineNet:
         A, b = self.out
         return acts @ A.T + b
 
+    def forward(self, x: np.ndarray) -> tuple[np.ndarray, tuple]:
+        """y (B, n_out) of inputs x (B, n_in) and each layer's act' there, for :meth:`vjp`."""
+        act = ACTIVATION_DERIVATIVES[self.activation]
+        acts, slopes = x, []
+        for A, b in self.layers:
+            s, d1, _ = act(acts @ A.T + b)  # (B, w)
+            slopes.append(d1)
+            acts = np.concatenate([acts, s], -1)
+        A, b = self.out
+        return acts @ A.T + b, tuple(slopes)
+
+    def vjp(self, slopes: tuple, adjoint: np.ndarray) -> np.ndarray:
+        """Adjoints (R, n_in) of the input of one point (B = 1) from adjoints (R, n_out) of
+        its output: R rows of ``adjoint @ dy/dx`` at once, by one backward pass.
+
+        Example:
+            >>> net = AffineNet.from_icnn(ICNN(3, 2, width=4, depth=2))
+            >>> x = np.ones((1, 3))
+            >>> _, slopes = net.forward(x)
+            >>> bool(np.allclose(net.vjp(slopes, np.eye(2)), net.linearize(x).jacobian[0]))
+            True
+        """
+        adjoint = adjoint @ self.out[0]  # d / d [x, s_1, ..]: (R, k)
+        widths = [A.shape[0] for A, _ in self.layers]
+        offset = adjoint.shape[1] - sum(widths)  # n_in
+        ends = np.cumsum([offset, *widths])
+        for (A, _), d1, start, end in zip(reversed(self.layers), reversed(slopes),
+                                          reversed(ends[:-1]), reversed(ends[1:]), strict=True):
+            adjoint = adjoint[:, :start] + (adjoint[:, start:end] * d1) @ A  # through layer
+        return adjoint  # (R, n_in)
+
     def linearize(self, x: np.ndarray) -> Linearization:
         """Values and Jacobians of a batch x (B, n_in), with what a Hessian needs later."""
         act = ACTIVATION_DERIVATIVES[self.activation]

@@ -2,10 +2,15 @@
 
 Every controller is a callable ``(y_hist (T + 1, 35), u_hist (T, 12)) -> u (12,)`` in [-1, 1]
 with ``history`` and ``reset()``, the double well's convention, built on its machinery
-(``ekm_lite.mpc._controller``): the learned controllers are private subclasses of the double
-well's ``KoopmanMPC`` (the condensed OSQP QP), ``ConvexMPC`` and ``ExtendedMPC`` (IPOPT on the
-ICNN and the control map) that track a time-varying COM reference instead of a fixed target.
-The cost over the horizon N is ::
+(``ekm_lite.mpc._controller``). The traditional model's controller is the double well's
+``KoopmanMPC`` (the condensed OSQP QP, solved globally) tracking a time-varying COM reference
+instead of a fixed target. The Convex and Extended models' controllers solve the exact,
+non-convex program by single shooting (``ekm_lite.mpc._shooting``): the 12 x N controls are the
+only unknowns, a projected Gauss-Newton method moves them inside the box [-1, 1], and the
+Jacobians run back through the ICNN and, for the Extended model, through the control map's
+encoder. The double well's IPOPT program, with the lifted states as unknowns too, takes about
+a second per step on the quadruped's 128 lifted coordinates; this one takes tens of
+milliseconds. The cost over the horizon N is ::
 
     J = sum_{k=1..N} q (com_k - ref_k)^2 + r_u sum_{k=0..N-1} |u_k|^2 ,
 
@@ -34,7 +39,6 @@ from ekm_lite.mpc._controller import (
     control_affine,
     limit_threads,
 )
-from ekm_lite.mpc._icnn_mpc import ConvexMPC, ExtendedMPC
 from ekm_lite.mpc._koopman_qp import KoopmanMPC
 from ekm_lite.mpc._quadruped_tasks import TASKS as _TASKS
 from ekm_lite.mpc._quadruped_tasks import (
@@ -44,6 +48,7 @@ from ekm_lite.mpc._quadruped_tasks import (
     ZeroControl,
     run_quadruped_loop,
 )
+from ekm_lite.mpc._shooting import ShootingProgram
 from ekm_lite.mpc._tracking import TrackingCost
 
 #: The COM-height tasks by name (a dict of ``QuadrupedTask``): ``"steps"`` (the start height,
@@ -79,7 +84,7 @@ class _Quadruped(LearnedController):
     """What every quadruped controller shares: the call convention, the reference, the cost.
 
     Sits between a double-well controller class and ``LearnedController`` in the MRO
-    (``class _QuadConvex(ConvexMPC, _Quadruped)``), so the double-well class's ``__init__``
+    (``class _QuadKoopman(KoopmanMPC, _Quadruped)``), so the double-well class's ``__init__``
     reaches this one with the reference as its ``target``.
 
     Attributes:
@@ -174,44 +179,48 @@ class _QuadKoopman(KoopmanMPC, _Quadruped):
         return {"forces": U, "positions": self.qp.outputs(z0, U)[:, 0], "lifted0": z0}
 
 
-def _ipopt_defaults(options: dict) -> dict:
-    """The ICNN controllers' options with this file's defaults: 30 warm / 100 cold IPOPT
-    iterations and a looser tolerance than the double well's (the cost is ~1 per cm^2; a
-    warm step took 8 instead of 11 iterations)."""
-    ipopt = {"ipopt.tol": 1e-4, "ipopt.acceptable_tol": 1e-3, **(options.get("ipopt") or {})}
-    return {"max_iter": 30, "cold_max_iter": 100, **options, "ipopt": ipopt}
+class _QuadShooting(_Quadruped):
+    """The Convex or Extended model's condensed program (``ekm_lite.mpc._shooting``): a
+    projected Gauss-Newton method over the 12 x N controls, warm-started from the previous
+    plan.
 
+    Args:
+        model, reference, horizon: as for every quadruped controller.
+        max_iterations: Gauss-Newton iterations per warm-started call.
+        cold_max_iterations: the same for the first call after :meth:`reset`, which starts
+            from zero controls.
 
-class _IcnnQuadruped:
-    """The reference window written into the ICNN program before each IPOPT solve."""
+    Attributes:
+        iterations: the iterations of every call since :meth:`reset`.
+    """
 
-    def _aim(self) -> None:
-        program = self._program
-        if not hasattr(self, "_s_const0"):
-            self._s_const0 = program._s_const.copy()
-        program._s_const = self._s_const0 + self.reference_offset()
-        program._cache_key = None  # the cached residuals belong to the previous window
+    model_kinds = ("convex", "extended")
+
+    def __init__(self, model: LiftedModel, reference, horizon: int = 10,
+                 max_iterations: int = 10, cold_max_iterations: int = 30):
+        if int(max_iterations) < 1 or int(cold_max_iterations) < 1:
+            raise ValueError(f"max_iterations and cold_max_iterations must be >= 1, got "
+                             f"{max_iterations} and {cold_max_iterations}")
+        self.max_iterations = int(max_iterations)
+        self.cold_max_iterations = int(cold_max_iterations)
+        super().__init__(model, reference, 1.0, horizon)
+        self.kind = model.kind
+        self._program = ShootingProgram(model, self.horizon, self.C, self.d, self.cost.q_x,
+                                        self.cost.r_u)
+        self.iterations: list[int] = []
+
+    def reset(self) -> None:
+        super().reset()
+        self.iterations = []
 
     def optimize(self, z0: np.ndarray) -> dict:
-        self._aim()
-        plan = super().optimize(z0)
-        w = np.r_[plan["lifted"].ravel(), plan["v"].ravel()]
-        plan["forces"] = self._program.forces(w, z0)  # (N, 12)
-        return plan
-
-
-class _QuadConvex(_IcnnQuadruped, ConvexMPC, _Quadruped):
-    """IPOPT on the Convex model's ICNN, the controls u directly (a box on v)."""
-
-    def __init__(self, model: LiftedModel, reference, horizon: int = 10, **options):
-        super().__init__(model, reference, 1.0, horizon, **_ipopt_defaults(options))
-
-
-class _QuadExtended(_IcnnQuadruped, ExtendedMPC, _Quadruped):
-    """IPOPT on the Extended model: v in the v-box, u = h_z^{-1}(v) within [-1, 1]."""
-
-    def __init__(self, model: LiftedModel, reference, horizon: int = 10, **options):
-        super().__init__(model, reference, 1.0, horizon, **_ipopt_defaults(options))
+        warm = self.warm_start()
+        U0, budget = ((warm[0], self.max_iterations) if warm is not None else
+                      (np.zeros((self.horizon, _N_U)), self.cold_max_iterations))
+        U, com, iterations = self._program.solve(z0, self.window, U0, budget)
+        self.iterations.append(iterations)
+        self.keep(U)
+        return {"forces": U, "positions": com, "lifted0": z0}
 
 
 class _RandomShooting(_Quadruped):
@@ -244,7 +253,7 @@ class _RandomShooting(_Quadruped):
         return {"forces": U[best], "positions": com[best], "lifted0": z0}
 
 
-_CLASSES = {"koopman": _QuadKoopman, "convex": _QuadConvex, "extended": _QuadExtended,
+_CLASSES = {"koopman": _QuadKoopman, "convex": _QuadShooting, "extended": _QuadShooting,
             "shooting": _RandomShooting}
 
 
@@ -253,15 +262,16 @@ def make_controller(kind: str, reference: ArrayLike, model: LiftedModel | None =
     """A controller of the quadruped's COM height.
 
     Args:
-        kind: "koopman" (OSQP QP), "convex" or "extended" (IPOPT on the ICNN), or
+        kind: "koopman" (OSQP QP), "convex" or "extended" (Gauss-Newton on the ICNN and,
+            for "extended", the control map), or
             "shooting" (512 random sequences through ``model``, the crude baseline).
         reference: (L,) COM heights in m, one per step, L >= steps + horizon; call k plans
             for ``reference[k + 1:]``.
         model: the learned model (default ``load_pretrained("quadruped", kind)``; the
             shooting baseline defaults to the extended one).
         q, r_u: the cost's weights, per m^2 of COM error and per ``|u|^2``.
-        **options: ``horizon`` (10); for "convex" and "extended" ``max_iter``,
-            ``cold_max_iter``, ``ipopt`` (extra IPOPT options), ``max_violation``; for
+        **options: ``horizon`` (10); for "convex" and "extended" ``max_iterations`` (10
+            warm-started) and ``cold_max_iterations`` (30, the first call); for
             "shooting" ``samples`` (512) and ``seed``.
 
     Raises:
