@@ -16,6 +16,7 @@ parts:
   - caption: Control
     chapters:
       - file: 07_mpc
+      - file: 08_quadruped_control
   - caption: Back matter
     chapters:
       - file: shipped_models
