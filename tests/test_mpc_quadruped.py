@@ -131,3 +131,23 @@ def test_tasks_and_baselines(env):
     assert planned.com[0] == run.com[0]  # the same start
     assert np.all(np.abs(planned.controls) <= 1)
     np.testing.assert_array_equal(sim.plan["reference"], sim.reference[3:5])
+
+
+@pytest.mark.parametrize("kind", ["extended", "koopman"])
+def test_the_stored_table_is_reproduced(kind, env):
+    """The first 10 steps of chapter 8's stored loops (book/data/mpc_quadruped.json, N = 10)
+    come back from the shipped models: a change to a model, a solver, the task or the env moves
+    the COM by centimetres; 1 mm leaves room for float rounding on another CPU."""
+    import json
+    from pathlib import Path
+
+    stored = json.loads((Path(__file__).parents[1] / "book" / "data" /
+                         "mpc_quadruped.json").read_text())
+    row = next(r for r in stored["rows"]
+               if (r["task"], r["controller"], r["seed"]) == ("steps", kind, SEED))
+    _, info = env.reset(seed=SEED)
+    assert info["com"] == pytest.approx(row["start_com"], abs=1e-9)
+    reference = TASKS["steps"].reference(info["com"], stored["horizon"])
+    ctrl = make_controller(kind, reference, horizon=stored["horizon"])
+    run = run_quadruped_loop(ctrl, TASKS["steps"], SEED, STEPS, env)
+    np.testing.assert_allclose(run.com, row["com"][:STEPS + 1], atol=1e-3)
