@@ -95,24 +95,33 @@ class LinearMPC:
         z = self._powers[1:] @ z0 + self._drift[1:]  # (N, n)
         return z @ self.C.T + self.d, z[-1]
 
-    def residual_offset(self, z0: np.ndarray) -> np.ndarray:
-        """m(z0): the cost's residuals under zero force."""
+    def residual_offset(self, z0: np.ndarray, shift: np.ndarray | None = None) -> np.ndarray:
+        """m(z0): the cost's residuals under zero force, plus ``shift`` (the residuals' change
+        for a reference other than the cost's target) where given."""
         free, z_N = self.free_response(z0)
         x_now = (self.C @ z0 + self.d)[: self._n_pos]
         r = self._P @ free.ravel() + self._base + self._D @ x_now
+        if shift is not None:
+            r = r + shift
         return r if self._L is None else np.r_[r, self._L.T @ z_N]
 
-    def gradient(self, z0: np.ndarray) -> np.ndarray:
+    def gradient(self, z0: np.ndarray, shift: np.ndarray | None = None) -> np.ndarray:
         """q(z0) = 2 M' m(z0), the QP's linear term."""
-        return 2 * self.M.T @ self.residual_offset(np.asarray(z0, float))
+        return 2 * self.M.T @ self.residual_offset(np.asarray(z0, float), shift)
 
-    def solve(self, z0: np.ndarray) -> np.ndarray:
+    def solve(self, z0: np.ndarray, shift: np.ndarray | None = None) -> np.ndarray:
         """The optimal forces (N, m) from lifted state z0.
+
+        Args:
+            z0: the lifted state now, (n,).
+            shift: added to the cost's state residuals (one number each): a reference that
+                varies over the horizon, as the quadruped's COM tasks (``None``: the cost's
+                own target).
 
         Raises:
             SolveError: OSQP did not return a solution.
         """
-        q = self.gradient(z0)
+        q = self.gradient(z0, shift)
         if self._osqp is None:  # set up once; later solves update q and warm start
             osqp, sparse = optional_import("osqp", "mpc"), optional_import("scipy.sparse", "mpc")
             self._osqp = osqp.OSQP()

@@ -171,11 +171,9 @@ class _QuadKoopman(KoopmanMPC, _Quadruped):
 
     def __init__(self, model: LiftedModel, reference, horizon: int = 10):
         super().__init__(model, reference, 1.0, horizon)
-        self._base0 = self.qp._base.copy()
 
     def optimize(self, z0: np.ndarray) -> dict:
-        self.qp._base = self._base0 + self.reference_offset()
-        U = self.qp.solve(z0)  # (N, 12)
+        U = self.qp.solve(z0, shift=self.reference_offset())  # (N, 12)
         return {"forces": U, "positions": self.qp.outputs(z0, U)[:, 0], "lifted0": z0}
 
 
