@@ -214,25 +214,31 @@ def recorded_rows() -> list[dict]:
 
 
 def fit(rows: list[dict]) -> dict:
-    """log h = a + b log2 FLOPs per model and tolerance (least squares; slope's standard
-    error), and the FLOPs at which the trend reaches 120 steps, with a +-1 s.e. range."""
+    """log2 h = a + b log2 FLOPs per model and tolerance (least squares), the slope's standard
+    error, and the FLOPs at which the trend reaches 120 steps, with the range where its +-1
+    standard error band does (the band of the fitted line, from the coefficients' covariance,
+    as chapter 6's Figure 6.3 draws it; None: not reached below 1e21 FLOP)."""
     out = {}
     for model in sorted({r["model"] for r in rows}):
         mine = [r for r in rows if r["model"] == model]
         if len({r["train_flops"] for r in mine}) < 3:
             continue
         x = np.log2([r["train_flops"] for r in mine])
+        X = np.stack([np.ones_like(x), x], axis=1)
+        grid = np.linspace(x.min(), math.log2(1e21), 4000)
+        G = np.stack([np.ones_like(grid), grid], axis=1)
         for key in EPS:
             y = np.log2([max(r["horizon"][key], 0.5) for r in mine])  # 0 steps: half a step
-            b, a = np.polyfit(x, y, 1)
-            residual = y - (a + b * x)
-            se = (float(np.sqrt(residual @ residual / (len(x) - 2) / ((x - x.mean()) ** 2).sum()))
-                  if len(x) > 2 else float("nan"))
-            need = [float(2 ** ((math.log2(120) - a) / s)) if s > 0 else None
-                    for s in (b + se, b, b - se)] if np.isfinite(se) else [None] * 3
+            coef = np.linalg.lstsq(X, y, rcond=None)[0]
+            residual = y - X @ coef
+            cov = residual @ residual / (len(x) - 2) * np.linalg.inv(X.T @ X)
+            mean, se = G @ coef, np.sqrt(np.einsum("ij,jk,ik->i", G, cov, G))
+            need = [float(2 ** grid[np.argmax(v >= math.log2(120))])
+                    if (v >= math.log2(120)).any() else None for v in (mean + se, mean, mean - se)]
             out.setdefault(model, {})[key] = {
-                "per_doubling": float(2 ** b), "per_doubling_se": se, "points": len(mine),
-                "flops_for_120": need[1], "flops_for_120_range": [need[0], need[2]]}
+                "per_doubling": float(2 ** coef[1]), "per_doubling_se": float(np.sqrt(cov[1, 1])),
+                "points": len(mine), "flops_for_120": need[1],
+                "flops_for_120_range": [need[0], need[2]]}
     return out
 
 
