@@ -260,3 +260,16 @@ def test_from_params_rebuilds_the_simulator_of_a_card():
     assert Quadruped.from_params(card_data) == sim  # body_size comes back as a tuple
     with pytest.raises(ValueError, match="not the parameters of a quadruped"):
         Quadruped.from_params({"system": "double_well"})
+
+
+def test_loading_pybullet_prints_nothing():
+    """PyBullet's C banner ("pybullet build time: ...") goes to stderr on import; a chapter's
+    stderr fails the book build (-W), so the library's import silences it."""
+    code = ("from ekm_lite.systems.quadruped import _pybullet\n"
+            "_pybullet()\n"
+            "from ekm_lite.envs import QuadrupedEnv\n"
+            "QuadrupedEnv().reset(seed=1)\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == "" and done.stderr == ""

@@ -24,7 +24,7 @@ from ekm_lite.data import (
     _heldout_layout,
     _make_windows,
 )
-from ekm_lite.systems.quadruped import Quadruped, Trajectory, _pybullet, _silent_stdout
+from ekm_lite.systems.quadruped import Quadruped, Trajectory, _pybullet, _silent_output
 from ekm_lite.systems.quadruped_data import _chain_seeds
 
 
@@ -257,7 +257,7 @@ def _restore(client, path: str) -> None:
     """Restore a ``.bullet`` file into ``client``, or raise a ValueError."""
     pybullet, _, _ = _pybullet()
     try:
-        with _silent_stdout():
+        with _silent_output(1):
             client.restoreState(fileName=path)
     except pybullet.error as err:
         raise ValueError("PyBullet could not restore the saved state (not a .bullet file of "

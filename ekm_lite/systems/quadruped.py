@@ -33,26 +33,30 @@ from ekm_lite.systems import quadruped_data as _data
 
 
 @contextlib.contextmanager
-def _silent_stdout():
-    """Silence what PyBullet prints while it loads and connects (``argv[0]=`` and the like)."""
+def _silent_output(*fds: int):
+    """Silence what PyBullet's C library writes to the descriptors ``fds`` (1: ``argv[0]=``
+    and the like on connect; 2: its build banner on import) and what it prints through Python."""
     sys.stdout.flush()
-    saved = os.dup(1)
+    sys.stderr.flush()
+    saved = [os.dup(fd) for fd in fds]
     try:
         with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), 1)
+            for fd in fds:
+                os.dup2(null.fileno(), fd)
         with contextlib.redirect_stdout(io.StringIO()):  # what it writes through Python
             yield
     finally:
-        ctypes.CDLL(None).fflush(None)  # C's stdout buffer, before the descriptor returns
-        os.dup2(saved, 1)
-        os.close(saved)
+        ctypes.CDLL(None).fflush(None)  # C's buffers, before the descriptors return
+        for fd, copy in zip(fds, saved, strict=True):
+            os.dup2(copy, fd)
+            os.close(copy)
 
 
 @functools.cache
 def _pybullet():
     """PyBullet and its data path, imported once, on first use (it prints a banner)."""
     try:
-        with _silent_stdout():
+        with _silent_output(1, 2):
             import pybullet
             import pybullet_data
             from pybullet_utils import bullet_client
@@ -196,7 +200,7 @@ class Quadruped:
             >>> client.disconnect()
         """
         pybullet, _, bullet_client = _pybullet()
-        with _silent_stdout():
+        with _silent_output(1):
             client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
         robot = self._setup(client)
         masses = np.array([client.getDynamicsInfo(robot, k)[0]
