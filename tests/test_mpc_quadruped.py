@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -138,9 +141,6 @@ def test_the_stored_table_is_reproduced(kind, env):
     """The first 10 steps of chapter 8's stored loops (book/data/mpc_quadruped.json, N = 10)
     come back from the shipped models: a change to a model, a solver, the task or the env moves
     the COM by centimetres; 1 mm leaves room for float rounding on another CPU."""
-    import json
-    from pathlib import Path
-
     stored = json.loads((Path(__file__).parents[1] / "book" / "data" /
                          "mpc_quadruped.json").read_text())
     row = next(r for r in stored["rows"]

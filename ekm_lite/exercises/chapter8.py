@@ -16,16 +16,12 @@ from ekm_lite.exercises import _digest, _exercise
 _SEED = 2  # the chapter's burn-in seed
 
 
-def _env():
-    """A loop's environment: sorted contact pairs, so a replay from the seed is exact."""
-    from ekm_lite.envs import QuadrupedEnv
-
-    return QuadrupedEnv(max_steps=None, deterministic_pairs=True)
-
-
 def _replay(controls: np.ndarray, seed: int = _SEED) -> np.ndarray:
-    """(n + 1,) COM heights of ``controls`` (n, 12) applied from the seeded start."""
-    env = _env()
+    """(n + 1,) COM heights of ``controls`` (n, 12) applied from the seeded start, in the
+    loop's environment (sorted contact pairs, so a replay from the seed is exact)."""
+    from ekm_lite.mpc._quadruped_tasks import make_env
+
+    env = make_env()
     try:
         _, info = env.reset(seed=seed)
         com = [info["com"]]
@@ -59,9 +55,10 @@ def _why_not_a_qp(answer_8_1) -> str:
 @cache
 def _koopman_gap_cm() -> float:
     """The largest |predicted - simulated| COM over the Koopman QP's first plan, in cm."""
+    from ekm_lite.mpc._quadruped_tasks import make_env
     from ekm_lite.mpc.quadruped import TASKS, make_controller
 
-    env = _env()
+    env = make_env()
     try:
         _, info = env.reset(seed=_SEED, options={"history": 1})
         ctrl = make_controller("koopman", TASKS["steps"].reference(info["com"], 10))
