@@ -30,13 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from ekm_lite.mpc._quadruped_tasks import make_env
-from ekm_lite.mpc.quadruped import (
-    TASKS,
-    SimulatorMPC,
-    ZeroControl,
-    make_controller,
-    run_quadruped_loop,
-)
+from ekm_lite.mpc.quadruped import TASKS, make_controller, run_quadruped_loop
 
 CONTROLLERS = ("extended", "convex", "koopman", "shooting", "zero", "simulator")
 CEM = (16, 6, 2)  # the simulator's samples, horizon and iterations in the stored table
@@ -48,12 +42,10 @@ HEADER = ("| task | controller | seed | steps | RMS (cm) | within 2 cm | median 
 def build(name: str, reference: np.ndarray, horizon: int, cem: tuple[int, int, int]):
     """The controller called ``name`` for one reference (``cem``: the simulator's samples,
     horizon and iterations)."""
-    if name == "zero":
-        return ZeroControl()
     if name == "simulator":
         samples, cem_horizon, iterations = cem
-        return SimulatorMPC(reference, horizon=cem_horizon, samples=samples,
-                            elites=max(samples // 4, 1), iterations=iterations)
+        return make_controller(name, reference, horizon=cem_horizon, samples=samples,
+                               elites=max(samples // 4, 1), iterations=iterations)
     return make_controller(name, reference, horizon=horizon)
 
 

@@ -1,7 +1,7 @@
 """Both systems as Gymnasium environments: ``DoubleWellEnv`` and ``QuadrupedEnv``.
 
 Importing this module registers them with Gymnasium (``import ekm_lite`` alone does not import
-Gymnasium), under the ids :data:`DOUBLE_WELL_ID` and :data:`QUADRUPED_ID`::
+Gymnasium), under the ids ``"ekm_lite/DoubleWell-v0"`` and ``"ekm_lite/Quadruped-v0"``::
 
     import gymnasium
     import ekm_lite.envs  # noqa: F401  (registers the ids)
@@ -26,11 +26,11 @@ from ekm_lite._checks import as_float_array, check_bounds
 from ekm_lite.systems.double_well import DoubleWell
 from ekm_lite.systems.quadruped import Quadruped, _render
 
-#: The Gymnasium ids the two environments are registered under.
-__all__ = ["DOUBLE_WELL_ID", "QUADRUPED_ID", "DoubleWellEnv", "QuadrupedEnv"]
+__all__ = ["DoubleWellEnv", "QuadrupedEnv"]
 
-DOUBLE_WELL_ID = "ekm_lite/DoubleWell-v0"
-QUADRUPED_ID = "ekm_lite/Quadruped-v0"
+# The Gymnasium ids the two environments are registered under.
+_DOUBLE_WELL_ID = "ekm_lite/DoubleWell-v0"
+_QUADRUPED_ID = "ekm_lite/Quadruped-v0"
 
 
 def _vector(name: str, value, size: int) -> np.ndarray:
@@ -306,8 +306,8 @@ class QuadrupedEnv(gymnasium.Env):
 
 
 def _register() -> None:
-    for env_id, entry_point in ((DOUBLE_WELL_ID, "ekm_lite.envs:DoubleWellEnv"),
-                                (QUADRUPED_ID, "ekm_lite.envs:QuadrupedEnv")):
+    for env_id, entry_point in ((_DOUBLE_WELL_ID, "ekm_lite.envs:DoubleWellEnv"),
+                                (_QUADRUPED_ID, "ekm_lite.envs:QuadrupedEnv")):
         if env_id not in gymnasium.registry:  # a reload must not warn about overriding
             gymnasium.register(env_id, entry_point=entry_point)
 

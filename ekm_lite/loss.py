@@ -27,6 +27,9 @@ import torch
 from ekm_lite.data import TrajectorySet, _window_index
 from ekm_lite.models import LiftedModel
 
+# The loss is the trainer's: ``ekm_lite.train`` is its public face.
+__all__: list[str] = []
+
 
 class Batch(NamedTuple):
     """Training windows: a history, the controls after it, and the truth after it."""

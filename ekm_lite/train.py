@@ -1,6 +1,6 @@
 """Multi-step training with the paper's curriculum: :class:`TrainConfig` and one flat loop.
 
-Adam with a cosine learning-rate decay on the terms of :func:`ekm_lite.multistep_loss`,
+Adam with a cosine learning-rate decay on the terms of ``ekm_lite.loss.multistep_loss``,
 the rollout length raised over the run (the paper: 10 -> 25). Seeded; CPU by default
 (``device="auto"`` takes a GPU where torch sees one). Checkpoints are atomic and a run resumes
 from its checkpoint (:mod:`ekm_lite.checkpoint`). A step whose loss or gradient is not finite
@@ -120,7 +120,7 @@ class TrainConfig:
         return self.lr * (self.lr_final + (1 - self.lr_final) * cosine)
 
     def weight(self, term: str) -> float:
-        """The weight of one term of :func:`~ekm_lite.multistep_loss` in the objective."""
+        """The weight of one term of ``multistep_loss`` in the objective."""
         return {"head": 1.0, "cycle_u": self.cycle_weight, "cycle_v": self.cycle_weight,
                 "bounds": self.bounds_weight, "consistency": self.consistency_weight}[term]
 

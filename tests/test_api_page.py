@@ -5,7 +5,8 @@ The public surface is what the package ``__all__``s (and ``ekm_lite.envs.__all__
 in a table of their own. The tests keep
 page and code together both ways: every public name is in a table, every table entry is public,
 every other name a module defines is private (a leading underscore), and the package
-``__all__``s stay a surface a course user can hold (at most 45 names).
+``__all__``s, the quadruped's controllers, the envs and the exercises together stay a surface a
+course user can hold (at most 45 names).
 """
 
 import importlib
@@ -81,16 +82,20 @@ PACKAGES = ["ekm_lite", "ekm_lite.systems", "ekm_lite.nets", "ekm_lite.models",
 
 def _exported() -> dict[int, str]:
     out = {}
-    for name in [*PACKAGES, "ekm_lite.envs", "ekm_lite.exercises", "ekm_lite.mpc.quadruped"]:
+    for name in PUBLIC_MODULES:
         module = importlib.import_module(name)
         for n in module.__all__:
             out[id(getattr(module, n))] = f"{name}.{n}"
     return out
 
 
-def test_the_package_exports_at_most_45_names():
-    names = {n for p in PACKAGES for n in importlib.import_module(p).__all__}
-    assert 35 <= len(names) <= 45, sorted(names)
+PUBLIC_MODULES = [*PACKAGES, "ekm_lite.envs", "ekm_lite.exercises", "ekm_lite.mpc.quadruped"]
+
+
+def test_the_public_surface_is_at_most_45_names():
+    names = {f"{p}.{n}" for p in PUBLIC_MODULES for n in importlib.import_module(p).__all__}
+    objects = {id(_resolve(name)) for name in names}  # a re-export is one name
+    assert 35 <= len(objects) <= 45, sorted(names)
 
 
 def test_every_table_entry_is_public():

@@ -9,8 +9,10 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from ekm_lite.envs import DOUBLE_WELL_ID, QUADRUPED_ID, DoubleWellEnv, QuadrupedEnv
+from ekm_lite.envs import DoubleWellEnv, QuadrupedEnv
 from ekm_lite.systems import DoubleWell, Quadruped
+
+DOUBLE_WELL_ID, QUADRUPED_ID = "ekm_lite/DoubleWell-v0", "ekm_lite/Quadruped-v0"  # documented ids
 
 # what check_env says about every unbounded observation box, and about a force box wider than
 # [-1, 1]: recommendations, documented in the environments

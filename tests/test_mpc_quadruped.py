@@ -12,13 +12,7 @@ pytest.importorskip("pybullet")
 pytest.importorskip("osqp")
 
 from ekm_lite.mpc._quadruped_tasks import make_env  # noqa: E402
-from ekm_lite.mpc.quadruped import (  # noqa: E402
-    TASKS,
-    SimulatorMPC,
-    ZeroControl,
-    make_controller,
-    run_quadruped_loop,
-)
+from ekm_lite.mpc.quadruped import TASKS, make_controller, run_quadruped_loop  # noqa: E402
 
 STEPS, HORIZON, SEED = 10, 2, 2  # a short horizon keeps each loop to a few seconds
 
@@ -126,10 +120,10 @@ def test_tasks_and_baselines(env):
     assert ref.shape == (131,) and ref[9] == 0.2 and ref[10] == 0.18 and ref[65] == 0.14
     sine = TASKS["sinusoid"].reference(0.2, 10)
     np.testing.assert_allclose(sine[20], 0.17 + 0.02 * np.sin(2 * np.pi * 20 * 0.075 / 3))
-    run = run_quadruped_loop(ZeroControl(), TASKS["sinusoid"], SEED, 3, env)
+    run = run_quadruped_loop(make_controller("zero", sine), TASKS["sinusoid"], SEED, 3, env)
     assert np.all(run.controls == 0) and run.metrics()["steps"] == 3
-    sim = SimulatorMPC(TASKS["sinusoid"].reference(run.com[0], 2, 3), horizon=2, samples=3,
-                       iterations=1)
+    sim = make_controller("simulator", TASKS["sinusoid"].reference(run.com[0], 2, 3),
+                          horizon=2, samples=3, iterations=1)
     planned = run_quadruped_loop(sim, TASKS["sinusoid"], SEED, 3, env)
     assert planned.com[0] == run.com[0]  # the same start
     assert np.all(np.abs(planned.controls) <= 1)

@@ -59,5 +59,6 @@ def _model_from_state(kind: str, model_config: dict, state: dict | None = None) 
     return model
 
 
-__all__ = ["ConvexConfig", "ConvexKoopmanModel", "ExtendedConfig", "ExtendedKoopmanModel",
-           "KoopmanConfig", "KoopmanModel", "LiftedModel", "make_model"]
+# The model classes (KoopmanModel, ConvexKoopmanModel, ExtendedKoopmanModel, on LiftedModel) are
+# what make_model returns; they stay importable from here, but the surface is the configs.
+__all__ = ["ConvexConfig", "ExtendedConfig", "KoopmanConfig", "make_model"]

@@ -39,7 +39,7 @@ def _bound_control_map(model: ExtendedKoopmanModel, z: torch.Tensor, margin: flo
     """A copy of an autoencoder-mapped Extended model with a map bounded by construction.
 
     Args:
-        model: an :class:`~ekm_lite.models.ExtendedKoopmanModel` with the "autoencoder"
+        model: an :class:`~ekm_lite.models.extended.ExtendedKoopmanModel` with the "autoencoder"
             control map.
         z: lifted states (N, n_z): the scale S is read on them (observed states, from the
             model's own lift of training histories).

@@ -13,7 +13,7 @@ from ekm_lite.nets.icnn import ICNN
 
 @dataclass
 class ConvexConfig(ModelConfig):
-    """Sizes of :class:`ConvexKoopmanModel`.
+    """Sizes of :class:`~ekm_lite.models.convex.ConvexKoopmanModel`.
 
     Attributes:
         icnn_width, icnn_depth: the convex dynamics (the paper: 256, 2).

@@ -17,7 +17,7 @@ _CONTROL_MAPS = ("autoencoder", "bounded_cubic")
 
 @dataclass
 class ExtendedConfig(ConvexConfig):
-    """Sizes of :class:`ExtendedKoopmanModel`.
+    """Sizes of :class:`~ekm_lite.models.extended.ExtendedKoopmanModel`.
 
     Attributes:
         map_width, map_depth: encoder and decoder of the control map (the paper: 512, 2).

@@ -12,7 +12,10 @@ from ekm_lite.models.base import LiftedModel, ModelConfig
 
 @dataclass
 class KoopmanConfig(ModelConfig):
-    """Sizes of :class:`KoopmanModel` (see :class:`~ekm_lite.models.base.ModelConfig`)."""
+    """Sizes of :class:`~ekm_lite.models.koopman.KoopmanModel`.
+
+    See :class:`~ekm_lite.models.base.ModelConfig`.
+    """
 
     @classmethod
     def paper(cls, **kw) -> KoopmanConfig:

@@ -104,7 +104,7 @@ class ConvexPrograms:
     """The relaxation and the penalty CCP for a Convex Koopman model (normalized v = a u + c).
 
     Args:
-        model: a :class:`~ekm_lite.models.ConvexKoopmanModel`.
+        model: a :class:`~ekm_lite.models.convex.ConvexKoopmanModel`.
         target, c_max: the task (the tracking cost of ``ekm_lite.mpc._tracking.TrackingCost``
             with the model's velocity head).
         horizon: N.

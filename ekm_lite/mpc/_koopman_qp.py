@@ -147,7 +147,7 @@ class KoopmanMPC(LearnedController):
     """MPC with a trained traditional Koopman model: one QP per step.
 
     Args:
-        model: a :class:`~ekm_lite.models.KoopmanModel` (``load_pretrained("double_well",
+        model: a :class:`~ekm_lite.models.koopman.KoopmanModel` (``load_pretrained("double_well",
             "koopman")``).
         target, c_max: the task.
         horizon: N.

@@ -42,8 +42,6 @@ from ekm_lite.mpc._controller import (
 from ekm_lite.mpc._koopman_qp import KoopmanMPC
 from ekm_lite.mpc._quadruped_tasks import TASKS as _TASKS
 from ekm_lite.mpc._quadruped_tasks import (
-    QuadrupedLoop,
-    QuadrupedTask,
     SimulatorMPC,
     ZeroControl,
     run_quadruped_loop,
@@ -55,8 +53,7 @@ from ekm_lite.mpc._tracking import TrackingCost
 #: then 0.18 m, then 0.14 m) and ``"sinusoid"`` (0.17 m +- 0.02 m, a 3 s period), 120 steps each.
 TASKS = _TASKS
 
-__all__ = ["TASKS", "QuadrupedLoop", "QuadrupedTask", "SimulatorMPC", "ZeroControl",
-           "make_controller", "run_quadruped_loop"]
+__all__ = ["TASKS", "make_controller", "run_quadruped_loop"]
 
 _N_Y, _N_U, _DT = 35, 12, 0.075
 _Q_COM, _R_U = 1e4, 1e-2  # per m^2 of COM error (1 per cm^2) and per ``|u|^2``
@@ -257,12 +254,14 @@ _CLASSES = {"koopman": _QuadKoopman, "convex": _QuadShooting, "extended": _QuadS
 
 def make_controller(kind: str, reference: ArrayLike, model: LiftedModel | None = None,
                     q: float = _Q_COM, r_u: float = _R_U, **options) -> LearnedController:
-    """A controller of the quadruped's COM height.
+    """A controller of the quadruped's COM height (and the two baselines).
 
     Args:
         kind: "koopman" (OSQP QP), "convex" or "extended" (Gauss-Newton on the ICNN and,
-            for "extended", the control map), or
-            "shooting" (512 random sequences through ``model``, the crude baseline).
+            for "extended", the control map), "shooting" (512 random sequences through
+            ``model``, the crude baseline), or the two model-free baselines: "zero" (every
+            control 0) and "simulator" (the cross-entropy method on the true simulator, the
+            reference; it plans in the loop's env, so run it through ``run_quadruped_loop``).
         reference: (L,) COM heights in m, one per step, L >= steps + horizon; call k plans
             for ``reference[k + 1:]``.
         model: the learned model (default ``load_pretrained("quadruped", kind)``; the
@@ -270,7 +269,8 @@ def make_controller(kind: str, reference: ArrayLike, model: LiftedModel | None =
         q, r_u: the cost's weights, per m^2 of COM error and per ``|u|^2``.
         **options: ``horizon`` (10); for "convex" and "extended" ``max_iterations`` (10
             warm-started) and ``cold_max_iterations`` (30, the first call); for
-            "shooting" ``samples`` (512) and ``seed``.
+            "shooting" ``samples`` (512) and ``seed``; for "simulator" ``horizon`` (6),
+            ``samples`` (16), ``elites`` (4), ``iterations`` (2), ``sigma`` and ``seed``.
 
     Raises:
         ValueError: an unknown kind, a bad reference (too short, NaN, not 1-D), or a model
@@ -282,8 +282,14 @@ def make_controller(kind: str, reference: ArrayLike, model: LiftedModel | None =
         >>> u.shape, bool(np.all(np.abs(u) <= 1)), ctrl.plan["reference"].shape
         ((12,), True, (10,))
     """
-    if kind not in _KINDS:
-        raise ValueError(f"unknown controller kind {kind!r}; choose from {_KINDS}")
+    if kind not in _KINDS + ("zero", "simulator"):
+        raise ValueError(f"unknown controller kind {kind!r}; choose from "
+                         f"{_KINDS + ('zero', 'simulator')}")
+    if kind == "zero":
+        _check_reference(reference, int(options.get("horizon", 10)))
+        return ZeroControl()
+    if kind == "simulator":
+        return SimulatorMPC(reference, q=q, r_u=r_u, **options)
     _check_reference(reference, int(options.get("horizon", 10)))
     if model is None:
         from ekm_lite import load_pretrained
