@@ -273,3 +273,18 @@ def test_loading_pybullet_prints_nothing():
                           timeout=120)
     assert done.returncode == 0, done.stderr
     assert done.stdout == "" and done.stderr == ""
+
+
+def test_silencing_needs_no_posix_libc(monkeypatch, capfd):
+    """On Windows ``ctypes.CDLL(None)`` raises: the silencer must not reach for it there."""
+    from ekm_lite.systems import quadruped
+
+    def no_libc(*args):
+        raise TypeError("no process libc here")
+
+    monkeypatch.setattr(quadruped.os, "name", "nt")
+    monkeypatch.setattr(quadruped.ctypes, "CDLL", no_libc)
+    with quadruped._silent_output(1):
+        print("hidden")
+    print("shown")
+    assert capfd.readouterr().out == "shown\n"

@@ -32,6 +32,13 @@ from ekm_lite.systems import _vision60 as _v
 from ekm_lite.systems import quadruped_data as _data
 
 
+def _flush_c_streams() -> None:
+    """``fflush(NULL)`` in the C runtime: on POSIX the process's libc; on Windows the C runtime
+    an extension module links is not the process's, so there is nothing reliable to flush."""
+    if os.name == "posix":
+        ctypes.CDLL(None).fflush(None)
+
+
 @contextlib.contextmanager
 def _silent_output(*fds: int):
     """Silence what PyBullet's C library writes to the descriptors ``fds`` (1: ``argv[0]=``
@@ -46,7 +53,7 @@ def _silent_output(*fds: int):
         with contextlib.redirect_stdout(io.StringIO()):  # what it writes through Python
             yield
     finally:
-        ctypes.CDLL(None).fflush(None)  # C's buffers, before the descriptors return
+        _flush_c_streams()  # C's buffers, before the descriptors return
         for fd, copy in zip(fds, saved, strict=True):
             os.dup2(copy, fd)
             os.close(copy)
