@@ -282,7 +282,7 @@ def test_silencing_needs_no_posix_libc(monkeypatch, capfd):
     def no_libc(*args):
         raise TypeError("no process libc here")
 
-    monkeypatch.setattr(quadruped.os, "name", "nt")
+    monkeypatch.setattr(quadruped, "_POSIX", False)  # as on Windows
     monkeypatch.setattr(quadruped.ctypes, "CDLL", no_libc)
     with quadruped._silent_output(1):
         print("hidden")

@@ -31,11 +31,13 @@ from ekm_lite.data import TrajectorySet, _atomic_write, _cache_dir
 from ekm_lite.systems import _vision60 as _v
 from ekm_lite.systems import quadruped_data as _data
 
+_POSIX = os.name == "posix"
+
 
 def _flush_c_streams() -> None:
     """``fflush(NULL)`` in the C runtime: on POSIX the process's libc; on Windows the C runtime
     an extension module links is not the process's, so there is nothing reliable to flush."""
-    if os.name == "posix":
+    if _POSIX:
         ctypes.CDLL(None).fflush(None)
 
 
