@@ -133,9 +133,10 @@ class TrainConfig:
 
 @dataclass
 class TrainResult:
-    """What :func:`ekm_lite.train` returns."""
+    """What :func:`ekm_lite.train` returns: the model and how it was made."""
 
     model: LiftedModel
+    config: TrainConfig | None = None  # the configuration it was trained with
     log: list[dict] = field(default_factory=list)
     curve: list[dict] = field(default_factory=list)  # evaluations during training
     wall_time: float = 0.0  # over all runs of a resumed training, where the checkpoint knew it
@@ -305,7 +306,7 @@ def train(model: LiftedModel | str, data: TrajectorySet, config: TrainConfig | N
             save(end)
         model.eval()
         wall = clock()
-        return TrainResult(model=model, log=log, curve=curve,
+        return TrainResult(model=model, config=config, log=log, curve=curve,
                            wall_time=time.perf_counter() - began - paused if wall is None
                            else wall, wall_time_complete=wall is not None,
                            nonfinite_steps=nonfinite, device=device)

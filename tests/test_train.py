@@ -70,6 +70,7 @@ def test_training_lowers_the_loss_and_is_repeatable(data, kind):
     assert last < first
     assert [e["head"] for e in runs[0].log] == [e["head"] for e in runs[1].log]
     assert runs[0].nonfinite_steps == 0 and runs[0].device == "cpu"
+    assert runs[0].config == quick_config(steps=30, lr=3e-3)  # the result says how it was made
     if kind == "extended":
         assert {"cycle_u", "cycle_v", "bounds"} <= set(runs[0].log[-1])
 
