@@ -2,7 +2,7 @@
 
 The public surface is what the package ``__all__`` lists name (``book/api.md`` documents each)::
 
-    systems:    DoubleWell, Quadruped.
+    systems:    DoubleWell, Quadruped; their trajectories as a TrajectorySet.
     models:     make_model and the three model configs (ekm_lite.models).
     nets:       ResidualMLP, ICNN, ControlMap, CubicBoundedMap (ekm_lite.nets).
     training:   TrainConfig, train, load_checkpoint.
@@ -17,11 +17,12 @@ The public surface is what the package ``__all__`` lists name (``book/api.md`` d
                 animate_double_well, animation_html, prediction_explorer, markdown_table.
 
 Everything else is private (a leading underscore, or not in its module's ``__all__``); the
-types these functions return (a model class, a ``TrajectorySet``, a closed-loop record) are
-documented beside them.
+types these functions return (a model class, a closed-loop record) are documented beside
+them.
 """
 
 from ekm_lite.checkpoint import load_checkpoint
+from ekm_lite.data import TrajectorySet
 from ekm_lite.diagnose import diagnose
 from ekm_lite.evaluate import heldout_windows, horizon_table, horizons
 from ekm_lite.metrics import valid_horizon
@@ -49,8 +50,8 @@ def __getattr__(name: str):
 #: The version of the package.
 __version__ = "0.1.0"
 
-__all__ = ["DoubleWell", "Quadruped", "TrainConfig", "animate_double_well", "animation_html",
-           "diagnose", "heldout_windows", "horizon_table", "horizons", "load_checkpoint",
-           "load_pretrained", "make_model", "markdown_table", "plot_error_by_step",
-           "plot_horizon_histogram", "plot_prediction", "prediction_explorer", "train",
-           "valid_horizon"]
+__all__ = ["DoubleWell", "Quadruped", "TrainConfig", "TrajectorySet", "animate_double_well",
+           "animation_html", "diagnose", "heldout_windows", "horizon_table", "horizons",
+           "load_checkpoint", "load_pretrained", "make_model", "markdown_table",
+           "plot_error_by_step", "plot_horizon_histogram", "plot_prediction",
+           "prediction_explorer", "train", "valid_horizon"]
