@@ -123,7 +123,8 @@ def run_quadruped_loop(controller: Callable[[np.ndarray, np.ndarray], np.ndarray
     """Run ``controller`` on PyBullet from the state after the seeded burn-in.
 
     The controller sees the last T + 1 observations and T controls (T = its ``history``);
-    one with an ``attach(env)`` method (:class:`SimulatorMPC`) is handed the environment.
+    one with an ``attach(env)`` method (``make_controller("simulator", ...)``) is handed the
+    environment.
 
     Args:
         controller: a callable ``(y_hist, u_hist) -> u (12,)`` with ``history``, ``reset()``.
