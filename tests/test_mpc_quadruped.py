@@ -104,9 +104,13 @@ def test_bad_reference(bad, match):
         make_controller("koopman", bad, horizon=10)
 
 
-def test_unknown_kind():
+def test_unknown_kind_and_a_model_for_a_baseline():
     with pytest.raises(ValueError, match="unknown controller kind 'nmpc'"):
         make_controller("nmpc", np.full(20, 0.17))
+    with pytest.raises(ValueError, match="'zero' baseline uses no model"):
+        make_controller("zero", np.full(20, 0.17), model=object())
+    with pytest.raises(ValueError, match="reference too short"):
+        make_controller("zero", np.full(5, 0.17))
 
 
 def test_wrong_history_shape(reference):

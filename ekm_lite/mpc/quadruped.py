@@ -58,6 +58,7 @@ __all__ = ["TASKS", "make_controller", "run_quadruped_loop"]
 _N_Y, _N_U, _DT = 35, 12, 0.075
 _Q_COM, _R_U = 1e4, 1e-2  # per m^2 of COM error (1 per cm^2) and per ``|u|^2``
 _KINDS = ("koopman", "convex", "extended", "shooting")
+_BASELINES = ("zero", "simulator")  # model-free
 
 
 def _check_reference(reference: ArrayLike, horizon: int) -> np.ndarray:
@@ -253,7 +254,8 @@ _CLASSES = {"koopman": _QuadKoopman, "convex": _QuadShooting, "extended": _QuadS
 
 
 def make_controller(kind: str, reference: ArrayLike, model: LiftedModel | None = None,
-                    q: float = _Q_COM, r_u: float = _R_U, **options) -> LearnedController:
+                    q: float = _Q_COM, r_u: float = _R_U, **options
+                    ) -> LearnedController | ZeroControl | SimulatorMPC:
     """A controller of the quadruped's COM height (and the two baselines).
 
     Args:
@@ -282,15 +284,15 @@ def make_controller(kind: str, reference: ArrayLike, model: LiftedModel | None =
         >>> u.shape, bool(np.all(np.abs(u) <= 1)), ctrl.plan["reference"].shape
         ((12,), True, (10,))
     """
-    if kind not in _KINDS + ("zero", "simulator"):
-        raise ValueError(f"unknown controller kind {kind!r}; choose from "
-                         f"{_KINDS + ('zero', 'simulator')}")
-    if kind == "zero":
-        _check_reference(reference, int(options.get("horizon", 10)))
-        return ZeroControl()
+    if kind not in _KINDS + _BASELINES:
+        raise ValueError(f"unknown controller kind {kind!r}; choose from {_KINDS + _BASELINES}")
+    if kind in _BASELINES and model is not None:
+        raise ValueError(f"the {kind!r} baseline uses no model; leave model=None")
     if kind == "simulator":
-        return SimulatorMPC(reference, q=q, r_u=r_u, **options)
+        return SimulatorMPC(reference, q=q, r_u=r_u, **options)  # checks its own horizon
     _check_reference(reference, int(options.get("horizon", 10)))
+    if kind == "zero":
+        return ZeroControl()
     if model is None:
         from ekm_lite import load_pretrained
 
